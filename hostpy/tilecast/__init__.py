@@ -1,0 +1,15 @@
+"""tilecast: direct volume rendering on CPUs through OpenCL, after Wang & JaJa's hybrid
+object/image-order algorithm."""
+from .camera import Camera
+from .errors import (CameraError, DeviceError, RenderOptionError, TilecastError, TransferFunctionError,
+                     VolumeDataError, VolumeFileError)
+from .io import load
+from .preprocess import build_index
+from .render import Frame, Renderer
+from .transfer import TransferFunction, default_transfer_function
+from .volume import Volume
+
+__version__ = "0.1.0"
+__all__ = ["Camera", "Frame", "Renderer", "TransferFunction", "Volume", "load", "build_index",
+           "default_transfer_function", "TilecastError", "VolumeFileError", "VolumeDataError",
+           "TransferFunctionError", "CameraError", "RenderOptionError", "DeviceError"]

@@ -1,0 +1,87 @@
+"""What empty-space skipping needs from one (index, transfer function, epsilon): the class of every
+BONO node, the non-transparent leaves of every subcube (a bit mask the kernels test per sample),
+and the view-independent set of blocks that Phase I puts on the tile lists."""
+from __future__ import annotations
+
+import numpy as np
+
+from .layouts import BLOCK_DIFFUSE_NODE, BLOCK_SUBCUBE
+from .transfer import DIFFUSE, SEMI_TRANSPARENT, TRANSPARENT
+
+
+class Classification:
+    def __init__(self, index, tf, epsilon=0.0):
+        self.index, self.tf, self.epsilon = index, tf, float(epsilon)
+        dtable = tf.discrimination_table(self.epsilon)
+        classify = lambda mm: tf.classify(mm[..., 0], mm[..., 1], mm[..., 2], mm[..., 3], dtable)
+        bg = index.background
+        bg_class = int(classify(np.array([bg, bg, 0.0, 0.0])))
+        self.background_class = bg_class
+
+        # Subcube leaves (2x2x2 cells) -> mask bit per leaf; background subcubes all-or-nothing.
+        leaves = index.octree[-1]                                # (nb, L, 4)
+        leaf_visible = classify(leaves) != TRANSPARENT           # (nb, L)
+        bits = np.left_shift(np.uint64(1), np.arange(leaves.shape[1], dtype=np.uint64))
+        brick_masks = (leaf_visible.astype(np.uint64) * bits).sum(axis=1, dtype=np.uint64)
+        full = np.uint64(bits.sum(dtype=np.uint64))
+        mask = np.full(index.brick_of.size, full if bg_class != TRANSPARENT else 0, np.uint64)
+        mask[index.brick_subcube] = brick_masks
+        self.subcube_mask = mask                                 # linear subcube id -> leaf bits
+
+        # BONO classes, made effective bottom-up: a node none of whose children can show anything
+        # is transparent even when its min/max box is not (the paper's false semi-transparent nodes).
+        levels = index.bono_levels
+        classes = [classify(l) for l in levels]
+        sub = classes[-1]
+        sub[(mask == 0).reshape(sub.shape)] = TRANSPARENT
+        for l in range(len(levels) - 2, -1, -1):
+            child_visible = classes[l + 1] != TRANSPARENT
+            z, y, x = child_visible.shape
+            padded = np.zeros((z + z % 2, y + y % 2, x + x % 2), bool)
+            padded[:z, :y, :x] = child_visible
+            any_child = padded.reshape(padded.shape[0] // 2, 2, padded.shape[1] // 2, 2,
+                                       padded.shape[2] // 2, 2).any(axis=(1, 3, 5))
+            classes[l][~any_child] = TRANSPARENT
+        self.bono_classes = classes
+        self.blocks = self._terminal_blocks()
+
+    def _terminal_blocks(self):
+        """Walk the BONO tree a level at a time: transparent nodes drop out, diffuse nodes and
+        non-transparent subcubes become blocks, semi-transparent nodes open their children."""
+        index = self.index
+        depth = index.depth
+        frontier = np.zeros((1, 3), np.int64)                    # z, y, x node coords at level 0
+        levels, coords = [], []
+        for l in range(depth + 1):
+            cls = self.bono_classes[l]
+            if frontier.size == 0:
+                break
+            c = cls[frontier[:, 0], frontier[:, 1], frontier[:, 2]]
+            keep = c != TRANSPARENT
+            frontier, c = frontier[keep], c[keep]
+            final = (c == DIFFUSE) | (l == depth)
+            levels.append(np.full(final.sum(), l, np.int64))
+            coords.append(frontier[final])
+            opened = frontier[c == SEMI_TRANSPARENT] if l < depth else frontier[:0]
+            if l < depth:
+                kids = (opened[:, None, :] * 2 + _OCTANTS[None]).reshape(-1, 3)
+                shape = np.array(self.bono_classes[l + 1].shape)
+                frontier = kids[(kids < shape).all(axis=1)]
+        level = np.concatenate(levels)
+        coord = np.concatenate(coords)
+        lo, hi = np.empty((0, 3), np.int64), np.empty((0, 3), np.int64)
+        los, his = [], []
+        for l in np.unique(level):
+            sel = level == l
+            a, b = index.box_of_level(int(l), coord[sel])
+            los.append((np.flatnonzero(sel), a, b))
+        lo = np.empty((level.size, 3), np.int64)
+        hi = np.empty((level.size, 3), np.int64)
+        for where, a, b in los:
+            lo[where], hi[where] = a, b
+        kind = np.where(level == depth, BLOCK_SUBCUBE, BLOCK_DIFFUSE_NODE).astype(np.int32)
+        return {"level": level, "coord": coord, "lo": lo, "hi": hi, "kind": kind,
+                "cells": np.prod(hi - lo, axis=1)}
+
+
+_OCTANTS = np.array([[z, y, x] for z in (0, 1) for y in (0, 1) for x in (0, 1)], np.int64)

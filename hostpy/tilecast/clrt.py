@@ -1,0 +1,139 @@
+"""All OpenCL runtime glue: device choice, program builds from kernels/ with -D constants,
+kernels fetched once, buffers. Nothing else in tilecast imports pyopencl."""
+from __future__ import annotations
+
+import os
+import warnings
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DeviceError
+
+try:
+    import pyopencl as cl
+except ImportError as e:  # pragma: no cover - pyopencl is a hard dependency
+    raise DeviceError(f"pyopencl is not installed ({e}); reinstall tilecast") from None
+
+mf = cl.mem_flags
+
+
+def kernel_dir() -> Path:
+    """kernels/ of the source tree in an editable install, tilecast/kernels in a wheel."""
+    src = Path(__file__).resolve().parents[2] / "kernels"
+    if (src / "render.cl").exists():
+        return src
+    return Path(str(resources.files("tilecast") / "kernels"))
+
+
+def _is_pocl(platform):
+    return "portable computing language" in platform.name.lower() or "pocl" in platform.version.lower()
+
+
+def list_devices():
+    """(platform, device) pairs of every CPU device, PoCL first."""
+    out = []
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error as e:
+        raise DeviceError(f"no OpenCL platform found ({e}); is pocl-binary-distribution installed?") from None
+    for p in sorted(platforms, key=lambda p: not _is_pocl(p)):
+        for d in p.get_devices():
+            out.append((p, d))
+    return out
+
+
+def choose_device(spec=None):
+    """spec: None (PYOPENCL_CTX, else the first PoCL CPU device), 'P:D' indices as pyopencl's
+    PYOPENCL_CTX, or a substring of the platform version/name or device name."""
+    spec = spec if spec is not None else os.environ.get("TILECAST_DEVICE") or os.environ.get("PYOPENCL_CTX")
+    devices = list_devices()
+    if not devices:
+        raise DeviceError("no OpenCL device found; is pocl-binary-distribution installed?")
+    if not spec:
+        cpu = [d for p, d in devices if d.type & cl.device_type.CPU]
+        return (cpu or [d for _, d in devices])[0]
+    if ":" in spec and all(part.isdigit() for part in spec.split(":")):
+        pi, di = (int(x) for x in spec.split(":"))
+        plats = cl.get_platforms()
+        try:
+            return plats[pi].get_devices()[di]
+        except IndexError:
+            raise DeviceError(f"OpenCL device {spec!r} does not exist") from None
+    for p, d in devices:
+        if spec.lower() in f"{p.name} {p.version} {d.name}".lower():
+            return d
+    raise DeviceError(f"no OpenCL device matches {spec!r}; found: "
+                      + "; ".join(f"{p.version} / {d.name}" for p, d in devices))
+
+
+class Runtime:
+    """A context and queue on one device, with programs built per option set."""
+
+    def __init__(self, device=None):
+        if device is None or isinstance(device, str):
+            device = choose_device(device)
+        self.device = device
+        self.ctx = cl.Context([device])
+        self.queue = cl.CommandQueue(self.ctx)
+        self.compute_units = device.max_compute_units
+        self._programs = {}
+
+    def describe(self):
+        d = self.device
+        return {"device": d.name.strip(), "platform": d.platform.name, "platform_version": d.platform.version,
+                "driver": d.driver_version, "compute_units": d.max_compute_units}
+
+    def program(self, source_name, defines):
+        """Build kernels/<source_name> with -I kernels and -D of each define (cached per option set)."""
+        key = (source_name, tuple(sorted(defines.items())))
+        prg = self._programs.get(key)
+        if prg is None:
+            kdir = kernel_dir()
+            src = (kdir / source_name).read_text()
+            opts = [f"-I{kdir}", "-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in sorted(defines.items())]
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    prg = cl.Program(self.ctx, src).build(options=opts)
+            except cl.Error as e:
+                raise DeviceError(f"building kernels/{source_name} failed with {opts}:\n{e}") from None
+            self._programs[key] = prg
+        return prg
+
+    def kernel(self, source_name, name, defines, scalar_dtypes=None):
+        prg = self.program(source_name, defines)
+        key = (source_name, name, tuple(sorted(defines.items())))
+        kern = self._programs.get(key)
+        if kern is None:
+            kern = cl.Kernel(prg, name)
+            if scalar_dtypes is not None:
+                kern.set_scalar_arg_dtypes(scalar_dtypes)
+            self._programs[key] = kern
+        return kern
+
+    def to_device(self, array):
+        a = np.ascontiguousarray(array)
+        if a.nbytes == 0:
+            a = np.zeros(1, a.dtype)  # OpenCL refuses zero-sized buffers
+        return cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+
+    def empty(self, nbytes):
+        return cl.Buffer(self.ctx, mf.READ_WRITE, size=max(int(nbytes), 1))
+
+    def read(self, buf, out):
+        cl.enqueue_copy(self.queue, out, buf)
+        return out
+
+    def write(self, buf, array):
+        cl.enqueue_copy(self.queue, buf, np.ascontiguousarray(array))
+
+    def finish(self):
+        self.queue.finish()
+
+
+@lru_cache(maxsize=None)
+def default_runtime(spec=None):
+    return Runtime(spec)

@@ -1,0 +1,426 @@
+"""Reading volumes from disk: .npy, raw voxels with a JSON sidecar, and NRRD (.nrrd / .nhdr).
+
+Every failure a user can cause with a bad file comes out as VolumeFileError naming the file and the
+problem, so the CLI can print one line and exit 2 instead of a traceback from numpy, gzip or json.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import re
+import stat
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from .errors import VolumeDataError, VolumeFileError
+from .volume import Volume
+
+SUPPORTED_SUFFIXES = (".npy", ".json", ".raw", ".raw.gz", ".nrrd", ".nhdr")
+DTYPE_NAMES = ("uint8", "uint16", "int16", "float32")  # what Volume accepts
+_BYTE_ORDERS = {"little": "<", "big": ">"}
+_GZIP_MAGIC = b"\x1f\x8b"
+_CHUNK = 1 << 22
+
+# NRRD spells each type several ways; these are all the spellings of the four types Volume supports.
+_NRRD_TYPES = {
+    **dict.fromkeys(("uchar", "unsigned char", "uint8", "uint8_t"), "uint8"),
+    **dict.fromkeys(("ushort", "unsigned short", "unsigned short int", "uint16", "uint16_t"), "uint16"),
+    **dict.fromkeys(("short", "short int", "signed short", "signed short int", "int16", "int16_t"), "int16"),
+    "float": "float32",
+}
+
+
+def load(path, background=None, mmap=False) -> Volume:
+    """Load a volume, choosing the reader by file suffix.
+
+    mmap=True maps uncompressed voxel data read-only instead of reading it (gzip data cannot be mapped
+    and is always read; big-endian data is copied when Volume converts it to native order).
+    """
+    path = Path(path)
+    lower = path.name.lower()
+    # Check the file before the suffix so that a typo in the name reports "not found", which is the
+    # more likely mistake than an unsupported format.
+    _check_file(path, "volume file")
+    if lower.endswith(".npy"):
+        return _volume(_load_npy(path, mmap), (1.0, 1.0, 1.0), background, path.stem, path)
+    if lower.endswith(".json"):
+        return _load_sidecar(path, None, background, mmap, path)
+    if lower.endswith((".raw", ".raw.gz")):
+        stem = path.name[: -len(".raw.gz")] if lower.endswith(".raw.gz") else path.name[: -len(".raw")]
+        sidecar = path.with_name(stem + ".json")
+        if not sidecar.exists():
+            raise VolumeFileError(
+                f"{path}: raw voxel file has no JSON sidecar; expected {sidecar} with shape_zyx and dtype "
+                "(or call tilecast.io.load_raw with the shape and dtype)")
+        return _load_sidecar(sidecar, path, background, mmap, path)
+    if lower.endswith((".nrrd", ".nhdr")):
+        return _load_nrrd(path, background, mmap)
+    suffix = "".join(path.suffixes) or "(none)"
+    raise VolumeFileError(f"{path}: unsupported volume file suffix {suffix!r}; supported: "
+                          + ", ".join(SUPPORTED_SUFFIXES))
+
+
+def load_raw(path, shape_zyx, dtype, spacing=(1.0, 1.0, 1.0), byte_order="little", background=None,
+             mmap=False, name=None) -> Volume:
+    """Load header-less C-order voxels (x fastest); gzip-compressed if the name ends in .gz."""
+    path = Path(path)
+    where = f"{path} (load_raw)"
+    shape = _check_shape(shape_zyx, where, "shape_zyx")
+    try:
+        dtype_name = np.dtype(dtype).name
+    except TypeError:
+        dtype_name = str(dtype)
+    dtype = _voxel_dtype(dtype_name, byte_order, where)
+    data = _read_voxels([path], shape, dtype, _is_gz(path), mmap)
+    return _volume(data, spacing, background, name or path.name.split(".")[0], path)
+
+
+# ---------------------------------------------------------------- helpers shared by all formats
+
+def _volume(data, spacing, background, name, source):
+    # Volume compares dtypes including byte order, so convert first (this copies a big-endian memmap
+    # into memory). Volume itself rejects bad dims, dtypes, NaNs and spacings; its messages name the
+    # volume, so add the file.
+    if not data.dtype.isnative:
+        data = data.astype(data.dtype.newbyteorder("="))
+    try:
+        return Volume(data, spacing=spacing, background=background, name=name, source=str(source))
+    except VolumeDataError as e:
+        raise VolumeDataError(f"{source}: {e}") from None
+
+
+def _check_file(path, role, named_by=None):
+    """Fail early with the file's name rather than deep inside numpy or gzip; returns the size."""
+    where = f" (named by {named_by})" if named_by else ""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise VolumeFileError(f"{path}: {role} not found{where}") from None
+    except (OSError, ValueError) as e:  # ValueError: a NUL byte in the name
+        raise VolumeFileError(f"{path}: cannot access {role}{where}: {getattr(e, 'strerror', None) or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise VolumeFileError(f"{path}: is a directory, not a {role}{where}")
+    try:
+        with open(path, "rb"):
+            pass
+    except PermissionError:
+        raise VolumeFileError(f"{path}: permission denied reading {role}{where}") from None
+    except OSError as e:
+        raise VolumeFileError(f"{path}: cannot open {role}{where}: {e.strerror or e}") from None
+    if st.st_size == 0:
+        raise VolumeFileError(f"{path}: {role} is empty (0 bytes){where}")
+    return st.st_size
+
+
+def _is_gz(path):
+    return path.name.lower().endswith(".gz")
+
+
+def _check_shape(value, where, field):
+    if (not isinstance(value, (list, tuple)) or len(value) != 3
+            or not all(isinstance(n, (int, np.integer)) and not isinstance(n, bool) for n in value)):
+        raise VolumeFileError(f"{where}: field '{field}' must be 3 integers [nz, ny, nx], got {value!r}")
+    if min(value) <= 0:
+        raise VolumeFileError(f"{where}: field '{field}' must be positive, got {list(value)}")
+    return tuple(int(n) for n in value)
+
+
+def _voxel_dtype(dtype_name, byte_order, where, order_field="byte_order"):
+    if dtype_name not in DTYPE_NAMES:
+        raise VolumeFileError(f"{where}: unknown dtype {dtype_name!r} in field 'dtype'; supported: "
+                              + ", ".join(DTYPE_NAMES))
+    if byte_order not in _BYTE_ORDERS:
+        raise VolumeFileError(f"{where}: field '{order_field}' must be 'little' or 'big', got {byte_order!r}")
+    return np.dtype(dtype_name).newbyteorder(_BYTE_ORDERS[byte_order])
+
+
+def _load_npy(path, mmap):
+    # Check the magic ourselves: for anything else np.load guesses "pickle" and its message misleads.
+    head = _peek(path, 0, 6)
+    if head != b"\x93NUMPY":
+        hint = " (it looks like an .npz archive)" if head.startswith(b"PK") else ""
+        raise VolumeFileError(f"{path}: not a .npy file: it does not start with the .npy magic \\x93NUMPY{hint}")
+    try:
+        data = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+    except Exception as e:  # a damaged header makes numpy raise SyntaxError, TokenError, TypeError, ...
+        raise VolumeFileError(f"{path}: not a readable .npy array ({type(e).__name__}: {e})") from None
+    return data
+
+
+def _read_voxels(paths, shape, dtype, gzipped, mmap=False, offset=0, skip=0, named_by=None):
+    """Read C-order voxels stored back to back in `paths` (NRRD may split them over several files).
+
+    offset: where the data starts in the first file (after an attached NRRD header).
+    skip: NRRD 'byte skip' at the start of each file's data; -1 means the data is the file's last bytes.
+    """
+    need = math.prod(shape) * dtype.itemsize
+    sizes = [_check_file(p, "data file", named_by) for p in paths]
+    starts = [offset if i == 0 else 0 for i in range(len(paths))]
+    label = str(paths[0]) if len(paths) == 1 else f"{paths[0]} .. {paths[-1]} ({len(paths)} files)"
+    for p, start in zip(paths, starts):
+        head = _peek(p, start)
+        if gzipped and head != _GZIP_MAGIC:
+            raise VolumeFileError(f"{p}: should be gzip-compressed but does not start with the gzip "
+                                  f"magic bytes 1f 8b (starts with {head.hex(' ') or 'nothing'})")
+    if not gzipped:
+        # Uncompressed sizes are known up front, so check them before reading anything.
+        if skip == -1:
+            starts = [s - need for s in sizes]
+            have = sizes[0] - offset
+            if have < need:
+                raise VolumeFileError(f"{label}: holds {have} bytes of voxel data, expected at least {need} "
+                                      f"bytes for shape_zyx {shape} of {dtype.name}")
+        else:
+            starts = [s + skip for s in starts]
+            have = sum(size - s for size, s in zip(sizes, starts))
+            if have != need:
+                raise _size_error(label, "holds", have, need, shape, dtype, _peek(paths[0], starts[0]))
+        if mmap and len(paths) == 1:
+            try:
+                return np.memmap(paths[0], dtype=dtype, mode="r", offset=starts[0], shape=shape)
+            except (OSError, ValueError) as e:
+                raise VolumeFileError(f"{paths[0]}: cannot memory-map voxel data ({e})") from None
+
+    # Read into one preallocated array: no second copy of a large volume, and the result is writable.
+    out = np.empty(shape, dtype)
+    buf = out.reshape(-1).view(np.uint8)
+    pos = have = 0
+    for p, start in zip(paths, starts):
+        try:
+            with open(p, "rb") as f:
+                f.seek(start)
+                stream = gzip.GzipFile(fileobj=f, mode="rb") if gzipped else f
+                if gzipped and skip > 0:
+                    stream.read(skip)  # NRRD byte skip counts decompressed bytes
+                n, extra = _fill(stream, buf[pos:])
+        except (EOFError, zlib.error, OSError) as e:
+            problem = "corrupt or truncated gzip data" if gzipped else "read failed"
+            raise VolumeFileError(f"{p}: {problem} ({e})") from None
+        pos += n
+        have += n + extra
+    if have != need:
+        raise _size_error(label, "decompresses to" if gzipped else "holds", have, need, shape, dtype, b"")
+    return out
+
+
+def _peek(path, start, n=2):
+    try:
+        with open(path, "rb") as f:
+            f.seek(start)
+            return f.read(n)
+    except OSError as e:
+        raise VolumeFileError(f"{path}: read failed ({e.strerror or e})") from None
+
+
+def _fill(stream, buf):
+    """Read the stream to its end, filling buf; returns (bytes put in buf, bytes that did not fit)."""
+    n = 0
+    while n < len(buf):
+        got = stream.readinto(buf[n:n + _CHUNK])
+        if not got:
+            return n, 0
+        n += got
+    extra = 0  # keep reading only to report the real size in the error message
+    while chunk := stream.read(_CHUNK):
+        extra += len(chunk)
+    return n, extra
+
+
+def _size_error(label, verb, have, need, shape, dtype, head):
+    hint = " (the data looks gzip-compressed: name the file .gz)" if head == _GZIP_MAGIC else ""
+    return VolumeFileError(f"{label}: {verb} {have} bytes of voxel data, expected {need} bytes for "
+                           f"shape_zyx {shape} of {dtype.name}{hint}")
+
+
+# ---------------------------------------------------------------- raw + JSON sidecar
+
+_REQUIRED = object()
+
+
+def _json_field(meta, key, kind, where, default=_REQUIRED):
+    if key not in meta:
+        if default is _REQUIRED:
+            raise VolumeFileError(f"{where}: missing required field '{key}'")
+        return default
+    value = meta[key]
+    if not isinstance(value, kind) or isinstance(value, bool):
+        kind_name = {str: "string", list: "list"}[kind]
+        raise VolumeFileError(f"{where}: field '{key}' must be a {kind_name}, got {value!r}")
+    return value
+
+
+def _load_sidecar(json_path, data_path, background, mmap, source):
+    """Load raw voxels described by a JSON sidecar; data_path overrides the sidecar's data file."""
+    _check_file(json_path, "JSON sidecar")
+    try:
+        meta = json.loads(json_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise VolumeFileError(f"{json_path}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+    except UnicodeDecodeError as e:
+        raise VolumeFileError(f"{json_path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise VolumeFileError(f"{json_path}: read failed ({e.strerror or e})") from None
+    if not isinstance(meta, dict):
+        raise VolumeFileError(f"{json_path}: top level must be a JSON object, got {type(meta).__name__}")
+
+    shape = _check_shape(_json_field(meta, "shape_zyx", list, json_path), json_path, "shape_zyx")
+    dtype_name = _json_field(meta, "dtype", str, json_path)
+    byte_order = _json_field(meta, "byte_order", str, json_path, "little")
+    dtype = _voxel_dtype(dtype_name, byte_order, json_path)
+    spacing = _json_field(meta, "spacing_zyx", list, json_path, [1.0, 1.0, 1.0])
+    if len(spacing) != 3 or not all(isinstance(s, (int, float)) and not isinstance(s, bool) for s in spacing):
+        raise VolumeFileError(f"{json_path}: field 'spacing_zyx' must be 3 numbers [sz, sy, sx], got {spacing!r}")
+    name = _json_field(meta, "name", str, json_path, json_path.stem)
+
+    named_by = None
+    if data_path is None:
+        data_file = _json_field(meta, "data_file", str, json_path, None)
+        if data_file is not None:
+            data_path, named_by = json_path.parent / data_file, f"field 'data_file' in {json_path}"
+        else:
+            candidates = [json_path.with_suffix(".raw.gz"), json_path.with_suffix(".raw")]
+            data_path = next((c for c in candidates if c.exists()), None)
+            if data_path is None:
+                raise VolumeFileError(f"{json_path}: data file not found: looked for {candidates[0]} and "
+                                      f"{candidates[1]} (or set field 'data_file')")
+    data = _read_voxels([data_path], shape, dtype, _is_gz(data_path), mmap, named_by=named_by)
+    return _volume(data, spacing, background, name, source)
+
+
+# ---------------------------------------------------------------- NRRD
+
+def _read_nrrd_header(path):
+    """Return (fields, data offset, LIST file names or None); field names lower-case without spaces,
+    since NRRD readers accept both 'byte skip' and 'byteskip'."""
+    fields, list_files = {}, None
+    try:
+        with open(path, "rb") as f:
+            magic = f.readline(64)
+            if not magic.startswith(b"NRRD000"):
+                raise VolumeFileError(f"{path}: not a NRRD file: first line must be NRRD000x, got {magic[:16]!r}")
+            lineno = 1
+            while True:
+                raw = f.readline(1 << 16)
+                lineno += 1
+                if not raw or raw in (b"\n", b"\r\n"):  # blank line: attached data follows
+                    break
+                if not raw.endswith(b"\n") and len(raw) == 1 << 16:
+                    raise VolumeFileError(f"{path}: NRRD header line {lineno} is too long (binary data?)")
+                line = raw.decode("latin-1").rstrip("\r\n")
+                if list_files is not None:
+                    list_files.append(line.strip())
+                    continue
+                field_at, keyval_at = line.find(": "), line.find(":=")
+                if line.startswith("#") or (keyval_at != -1 and (field_at == -1 or keyval_at < field_at)):
+                    continue  # comments and free-form key:=value metadata
+                if field_at == -1:
+                    raise VolumeFileError(f"{path}: malformed NRRD header line {lineno}: {line[:60]!r}")
+                key, value = line[:field_at].strip().lower().replace(" ", ""), line[field_at + 2:].strip()
+                fields[key] = value
+                if key == "datafile" and value.split()[:1] == ["LIST"]:
+                    list_files = []  # the rest of the header names the data files, one a line
+            return fields, f.tell(), list_files
+    except OSError as e:
+        raise VolumeFileError(f"{path}: read failed ({e.strerror or e})") from None
+
+
+def _nrrd_numbers(fields, key, label, path, kind, count=3):
+    value = _nrrd_required(fields, key, label, path)
+    try:
+        numbers = [kind(v) for v in value.split()]
+    except ValueError:
+        numbers = []
+    if len(numbers) != count:
+        what = "integer" if kind is int else "number"
+        raise VolumeFileError(f"{path}: NRRD field '{label}' must be {count} {what}{'s' * (count > 1)}, "
+                              f"got {value!r}")
+    return numbers
+
+
+def _nrrd_required(fields, key, label, path):
+    if key not in fields:
+        raise VolumeFileError(f"{path}: NRRD header lacks required field '{label}'")
+    return fields[key]
+
+
+def _nrrd_spacing_xyz(fields, path):
+    if "spacedirections" in fields:
+        value = fields["spacedirections"]
+        vectors = re.findall(r"\(([^)]*)\)", value)
+        try:
+            norms = [math.hypot(*(float(c) for c in v.split(","))) for v in vectors]
+        except ValueError:
+            norms = []
+        if len(norms) != 3:
+            raise VolumeFileError(f"{path}: NRRD field 'space directions' must be 3 vectors, got {value!r}")
+        return norms
+    if "spacings" in fields:
+        # NaN means "no spacing on this axis" in NRRD; treat it as unit spacing.
+        return [1.0 if math.isnan(s) else s for s in _nrrd_numbers(fields, "spacings", "spacings", path, float)]
+    return [1.0, 1.0, 1.0]
+
+
+def _nrrd_data_files(value, list_files, header):
+    """The detached data file(s): one name, 'FORMAT MIN MAX STEP [SUBDIM]', or 'LIST' lines."""
+    if list_files is not None:
+        names = [n for n in list_files if n]
+    elif "%" in value and len(value.split()) in (4, 5):
+        fmt, *numbers = value.split()
+        try:
+            lo, hi, step = (int(n) for n in numbers[:3])
+            names = [fmt % i for i in range(lo, hi + (1 if step > 0 else -1), step)]
+        except (ValueError, TypeError):
+            raise VolumeFileError(f"{header}: cannot expand NRRD 'data file' pattern {value!r}") from None
+    else:
+        names = [value]
+    if not names:
+        raise VolumeFileError(f"{header}: NRRD 'data file' names no files ({value!r})")
+    return [header.parent / n for n in names]
+
+
+def _load_nrrd(path, background, mmap):
+    fields, offset, list_files = _read_nrrd_header(path)
+    type_name = _nrrd_required(fields, "type", "type", path)
+    dtype_name = _NRRD_TYPES.get(type_name.lower())
+    if dtype_name is None:
+        raise VolumeFileError(f"{path}: NRRD type {type_name!r} is not supported; supported: unsigned char, "
+                              "unsigned short, short, float")
+    dimension = _nrrd_numbers(fields, "dimension", "dimension", path, int, 1)[0]
+    if dimension != 3:
+        raise VolumeFileError(f"{path}: NRRD dimension must be 3, got {dimension}")
+    nx, ny, nz = _nrrd_numbers(fields, "sizes", "sizes", path, int)
+    if min(nx, ny, nz) <= 0:
+        raise VolumeFileError(f"{path}: NRRD field 'sizes' must be positive, got {fields['sizes']!r}")
+    shape = (nz, ny, nx)
+    encoding = _nrrd_required(fields, "encoding", "encoding", path).lower()
+    if encoding not in ("raw", "gzip", "gz"):
+        raise VolumeFileError(f"{path}: NRRD encoding {encoding!r} is not supported; supported: raw, gzip")
+    gzipped = encoding != "raw"
+    endian = fields.get("endian", "little").lower()
+    if np.dtype(dtype_name).itemsize > 1 and "endian" not in fields:
+        raise VolumeFileError(f"{path}: NRRD header lacks required field 'endian' (type {type_name!r} has "
+                              "more than one byte)")
+    dtype = _voxel_dtype(dtype_name, endian, path, order_field="endian")
+    sx, sy, sz = _nrrd_spacing_xyz(fields, path)
+
+    skip = _nrrd_numbers(fields, "byteskip", "byte skip", path, int, 1)[0] if "byteskip" in fields else 0
+    if skip < -1 or (skip == -1 and gzipped):
+        raise VolumeFileError(f"{path}: NRRD byte skip {skip} is not supported with encoding {encoding!r}")
+    line_skip = _nrrd_numbers(fields, "lineskip", "line skip", path, int, 1)[0] if "lineskip" in fields else 0
+    if line_skip != 0:
+        raise VolumeFileError(f"{path}: NRRD line skip {line_skip} is not supported (only 0)")
+
+    if "datafile" in fields:
+        data_paths, offset = _nrrd_data_files(fields["datafile"], list_files, path), 0
+        if skip == -1 and len(data_paths) > 1:
+            raise VolumeFileError(f"{path}: NRRD byte skip -1 needs a single data file")
+    elif path.name.lower().endswith(".nhdr"):
+        raise VolumeFileError(f"{path}: detached NRRD header lacks required field 'data file'")
+    else:
+        data_paths = [path]
+    data = _read_voxels(data_paths, shape, dtype, gzipped, mmap, offset, skip,
+                        named_by=f"'data file' in {path}" if "datafile" in fields else None)
+    return _volume(data, (sz, sy, sx), background, path.name.split(".")[0], path)

@@ -1,0 +1,158 @@
+"""Phase I (Wang & JaJa section 3.3) on the host: per 2x2 screen tile, the first k non-transparent
+blocks met in front-to-back order.
+
+The terminal blocks of the BONO traversal do not depend on the view (classification.py); here they
+are ordered front-to-back by their octree path with every level's child order flipped on the side
+of the eye (a valid visibility order for any eye, inside or outside the volume), projected to tile
+rectangles, and dealt out to the tiles in that order. Blocks whose every tile is already full are
+skipped without touching the tiles, the paper's cut-off; the work runs over chunks of the ordered
+blocks so that the fullness test sees what earlier chunks filled.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .layouts import BLOCK_DTYPE
+
+TILE = 2                 # pixels per list tile side
+_PIXEL_MARGIN = 0.01     # widen projections so host/kernel rounding never drops a block a ray meets
+
+
+def front_to_back_keys(blocks, depth, subcube, eye_cells):
+    """Sort key of each block: its octree path, each level's octant bits XOR the eye's side of the
+    parent's split planes; a block at level l covers keys [key, key + 8**(depth-l))."""
+    level, coord = blocks["level"], blocks["coord"][:, ::-1]     # coords as x, y, z
+    key = np.zeros(level.size, np.int64)
+    for j in range(1, depth + 1):
+        active = level >= j
+        shift = np.where(active, level - j, 0)
+        bit = (coord >> shift[:, None]) & 1
+        parent = coord >> (shift[:, None] + 1)
+        plane = (2 * parent + 1) * ((1 << (depth - j)) * subcube)
+        digit_bits = bit ^ (eye_cells[None, :] >= plane)
+        digit = digit_bits[:, 0] | (digit_bits[:, 1] << 1) | (digit_bits[:, 2] << 2)
+        key += np.where(active, digit, 0) << (3 * (depth - j))
+    return key
+
+
+def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y):
+    """Inclusive tile rectangles (tx0, ty0, tx1, ty1) covered by each box's projection; -1 rows for
+    boxes off screen. A box reaching behind the eye plane covers the whole screen."""
+    n = lo_world.shape[0]
+    corners = np.empty((n, 8, 3))
+    for c in range(8):
+        for a in range(3):
+            corners[:, c, a] = np.where((c >> a) & 1, hi_world[:, a], lo_world[:, a])
+    i, j, z = camera.project(corners.reshape(-1, 3))
+    i, j, z = i.reshape(n, 8), j.reshape(n, 8), z.reshape(n, 8)
+    scale = np.linalg.norm(hi_world - lo_world, axis=1) + 1e-12
+    straddles = (z <= 1e-6 * scale[:, None]).any(axis=1)
+    behind = (z <= 0).all(axis=1)
+    i0 = np.ceil(i.min(1) - _PIXEL_MARGIN)
+    i1 = np.floor(i.max(1) + _PIXEL_MARGIN)
+    j0 = np.ceil(j.min(1) - _PIXEL_MARGIN)
+    j1 = np.floor(j.max(1) + _PIXEL_MARGIN)
+    w, h = camera.width, camera.height
+    i0 = np.where(straddles, 0, np.clip(i0, 0, w))
+    j0 = np.where(straddles, 0, np.clip(j0, 0, h))
+    i1 = np.where(straddles, w - 1, np.clip(i1, -1, w - 1))
+    j1 = np.where(straddles, h - 1, np.clip(j1, -1, h - 1))
+    visible = ~behind & (i1 >= i0) & (j1 >= j0)
+    rect = np.stack([i0 // TILE, j0 // TILE, i1 // TILE, j1 // TILE], axis=1).astype(np.int64)
+    rect[~visible] = -1
+    return rect
+
+
+class TileLists:
+    """CSR lists: tile t holds blocks entries[offsets[t]:offsets[t+1]] (ids into `blocks`)."""
+
+    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped):
+        self.offsets, self.entries, self.blocks = offsets, entries, blocks
+        self.tiles_x, self.tiles_y, self.k = tiles_x, tiles_y, k
+        self.skipped_blocks = skipped
+
+    def counts(self):
+        return np.diff(self.offsets)
+
+    def tile_weights(self):
+        """Summed cells of the blocks on each tile's list."""
+        w = np.zeros(self.tiles_x * self.tiles_y, np.int64)
+        if self.entries.size:
+            tile_of_entry = np.repeat(np.arange(w.size), self.counts())
+            np.add.at(w, tile_of_entry, self.blocks["cells"][self.entries].astype(np.int64))
+        return w
+
+
+def build_tile_lists(classification, camera, k, chunk=2048):
+    index = classification.index
+    tiles_x = -(-camera.width // TILE)
+    tiles_y = -(-camera.height // TILE)
+    n_tiles = tiles_x * tiles_y
+    cand = classification.blocks
+    empty = TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
+                      tiles_x, tiles_y, k, 0)
+    if k == 0 or cand["level"].size == 0:
+        return empty
+    spacing_xyz = np.array(index.spacing[::-1])
+    eye_cells = camera.eye / spacing_xyz
+    order = np.argsort(front_to_back_keys(cand, index.depth, index.subcube, eye_cells), kind="stable")
+    lo, hi = cand["lo"][order], cand["hi"][order]
+    rect = tile_rects(camera, lo * spacing_xyz, hi * spacing_xyz, tiles_x, tiles_y)
+    on_screen = rect[:, 0] >= 0
+    order, lo, hi, rect = order[on_screen], lo[on_screen], hi[on_screen], rect[on_screen]
+
+    counts = np.zeros(n_tiles, np.int64)
+    kept_tiles, kept_blocks = [], []
+    skipped = 0
+    start = 0
+    while start < order.size:
+        stop = min(start + chunk, order.size)
+        r = rect[start:stop]
+        # Skip test: a block adds nothing when every tile of its rectangle is full.
+        full = (counts >= k).reshape(tiles_y, tiles_x)
+        sat = np.zeros((tiles_y + 1, tiles_x + 1), np.int64)
+        sat[1:, 1:] = full.cumsum(0).cumsum(1)
+        n_full = sat[r[:, 3] + 1, r[:, 2] + 1] - sat[r[:, 1], r[:, 2] + 1] - sat[r[:, 3] + 1, r[:, 0]] + sat[r[:, 1], r[:, 0]]
+        wid, hgt = r[:, 2] - r[:, 0] + 1, r[:, 3] - r[:, 1] + 1
+        live = n_full < wid * hgt
+        skipped += int((~live).sum())
+        ids = np.arange(start, stop)[live]
+        r, wid, hgt = r[live], wid[live], hgt[live]
+        area = wid * hgt
+        if ids.size:
+            pair_block = np.repeat(ids, area)
+            first = np.repeat(np.cumsum(area) - area, area)
+            local = np.arange(pair_block.size) - first
+            wrep = np.repeat(wid, area)
+            tx = np.repeat(r[:, 0], area) + local % wrep
+            ty = np.repeat(r[:, 1], area) + local // wrep
+            tile = ty * tiles_x + tx
+            open_ = counts[tile] < k
+            tile, pair_block = tile[open_], pair_block[open_]
+            srt = np.argsort(tile, kind="stable")          # pairs are in block order: stable keeps it
+            tile, pair_block = tile[srt], pair_block[srt]
+            run_start = np.r_[0, np.flatnonzero(np.diff(tile)) + 1]
+            rank = np.arange(tile.size) - np.repeat(run_start, np.diff(np.r_[run_start, tile.size])) + counts[tile]
+            ok = rank < k
+            tile, pair_block = tile[ok], pair_block[ok]
+            counts += np.bincount(tile, minlength=n_tiles)
+            kept_tiles.append(tile)
+            kept_blocks.append(pair_block)
+        start = stop
+        chunk *= 2
+    if not kept_tiles:
+        return TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
+                         tiles_x, tiles_y, k, skipped)
+    tile = np.concatenate(kept_tiles)
+    blk = np.concatenate(kept_blocks)
+    srt = np.argsort(tile, kind="stable")                   # chunks are in order too
+    tile, blk = tile[srt], blk[srt]
+    used, entries = np.unique(blk, return_inverse=True)     # compact block table, front-to-back ids
+    table = np.zeros(used.size, BLOCK_DTYPE)
+    table["lo"], table["hi"] = lo[used], hi[used]
+    src = order[used]
+    table["kind"] = cand["kind"][src]
+    table["cells"] = np.minimum(cand["cells"][src], np.iinfo(np.int32).max)
+    offsets = np.zeros(n_tiles + 1, np.int32)
+    offsets[1:] = np.cumsum(np.bincount(tile, minlength=n_tiles))
+    return TileLists(offsets, entries.astype(np.int32), table, tiles_x, tiles_y, k, skipped)

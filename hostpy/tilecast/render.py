@@ -1,0 +1,204 @@
+"""Renderer and Frame: the two phases of Wang & JaJa put together for one volume."""
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import clrt
+from .camera import Camera
+from .classification import Classification
+from .errors import RenderOptionError, TilecastError
+from .layouts import COUNTER_FIELDS, FRAME_DTYPE
+from .phase1 import TILE, build_tile_lists
+from .preprocess import build_index
+from .tasks import geometric_tasks, zorder_tiles
+from .transfer import TransferFunction
+
+FINE = 8                                   # fine (task) tile side in pixels = one work-group
+_C_TYPES = {"uint8": "uchar", "uint16": "ushort", "int16": "short", "float32": "float"}
+_MAX_IMAGE_BYTES = 8 << 30
+
+
+class Frame:
+    """A rendered image: rgba (H, W, 4) float32, colour premultiplied (over black), and counters."""
+
+    def __init__(self, rgba, stats):
+        self.rgba, self.stats = rgba, stats
+
+    def to_uint8(self):
+        return (np.clip(self.rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+    def save(self, path):
+        """PNG of the image over a black background (written to a temporary name, then renamed)."""
+        from PIL import Image
+        path = Path(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix="." + path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                Image.fromarray(self.to_uint8(), "RGB").save(f, format="PNG")
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+class Renderer:
+    """Preprocesses `volume` once (or loads its cached index) and renders frames of it.
+
+    k: list length bound of Phase I (0 = image-order ray casting with subcube-grid skipping);
+    step: sample spacing in units of the smallest voxel spacing; ert: early-termination opacity;
+    epsilon: opacities <= epsilon count as transparent (0 keeps empty-space skipping exact)."""
+
+    def __init__(self, volume, k=70, subcube=4, step=0.5, ert=0.99, epsilon=0.0, device=None,
+                 cache=True, cache_dir=None):
+        self.k = _check_int("k", k, 0)
+        self.step = _check_positive("step", step)
+        self.ert = float(ert)
+        if not 0.0 < self.ert <= 1.0:
+            raise RenderOptionError(f"ert (early ray termination opacity) must lie in (0, 1], got {ert!r}")
+        self.epsilon = float(epsilon)
+        if not 0.0 <= self.epsilon < 1.0:
+            raise RenderOptionError(f"epsilon must lie in [0, 1), got {epsilon!r}")
+        self.volume = volume
+        self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir)
+        self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
+        defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
+                   "DENSITY_T": _C_TYPES[str(self.index.dtype)], "FINE": FINE}
+        self._kernel = self.rt.kernel("render.cl", "render", defines)
+        idx = self.index
+        self._bufs = {
+            "brick_density": self.rt.to_device(idx.brick_density),
+            "brick_gradient": self.rt.to_device(idx.brick_gradient),
+            "brick_of": self.rt.to_device(idx.brick_of),
+        }
+        self._tf_cache = (None, None)
+        self.work_groups = self.rt.compute_units
+
+    def classification(self, tf):
+        """Per-TF state (classes, masks, candidate blocks, classified table), kept for the last TF."""
+        key = (id(tf), tf.table.ctypes.data, self.epsilon, self.step)
+        if self._tf_cache[0] != key:
+            cls = Classification(self.index, tf, self.epsilon)
+            bufs = {"mask": self.rt.to_device(cls.subcube_mask),
+                    "table": self.rt.to_device(tf.classified_table(self.step))}
+            self._tf_cache = (key, (cls, bufs))
+        return self._tf_cache[1]
+
+    def render(self, tf, camera):
+        if not isinstance(tf, TransferFunction):
+            raise TilecastError(f"render needs a TransferFunction, got {type(tf).__name__}")
+        if not isinstance(camera, Camera):
+            raise TilecastError(f"render needs a Camera, got {type(camera).__name__}")
+        w, h = camera.width, camera.height
+        if w * h * 16 > _MAX_IMAGE_BYTES:
+            raise RenderOptionError(f"image {w}x{h} needs {w * h * 16 / 2**30:.1f} GiB; the limit is "
+                                    f"{_MAX_IMAGE_BYTES / 2**30:.0f} GiB")
+        t_start = time.perf_counter()
+        cls, tf_bufs = self.classification(tf)
+        t_phase1 = time.perf_counter()
+        lists = build_tile_lists(cls, camera, self.k)
+
+        fine_x, fine_y = -(-w // FINE), -(-h // FINE)
+        ztiles = zorder_tiles(fine_x, fine_y)
+        weights = _fine_tile_weights(lists, fine_x, fine_y)[ztiles]
+        tasks = geometric_tasks(weights, self.work_groups)
+        phase1_seconds = time.perf_counter() - t_phase1
+
+        fp = self._frame_params(tf, camera, lists, fine_x, fine_y, len(tasks))
+        rt = self.rt
+        image = np.empty((h, w, 4), np.float32)
+        n_items = self.work_groups * FINE * FINE
+        counters = np.zeros((n_items, 5), np.uint64)
+        owner = np.full(max(len(tasks), 1), -1, np.int32)
+        bufs = [rt.to_device(fp), self._bufs["brick_density"], self._bufs["brick_gradient"],
+                self._bufs["brick_of"], tf_bufs["mask"], tf_bufs["table"],
+                rt.to_device(lists.offsets), rt.to_device(lists.entries), rt.to_device(lists.blocks),
+                rt.to_device(ztiles), rt.to_device(tasks), rt.to_device(np.zeros(1, np.int32)),
+                rt.to_device(owner), rt.empty(image.nbytes), rt.empty(counters.nbytes)]
+        rt.finish()
+        t_phase2 = time.perf_counter()
+        self._kernel(rt.queue, (n_items,), (FINE * FINE,), *bufs)
+        rt.finish()
+        phase2_seconds = time.perf_counter() - t_phase2
+        rt.read(bufs[-2], image)
+        rt.read(bufs[-1], counters)
+        rt.read(bufs[12], owner)
+        stats = self._stats(counters, owner, lists, tasks, phase1_seconds, phase2_seconds,
+                            t_phase1 - t_start)
+        return Frame(image, stats)
+
+    def _frame_params(self, tf, camera, lists, fine_x, fine_y, n_tasks):
+        idx = self.index
+        sz, sy, sx = idx.spacing
+        spacing_xyz = np.array([sx, sy, sz])
+        fp = np.zeros((), FRAME_DTYPE)
+        fp["eye"] = camera.eye / spacing_xyz
+        fp["inv_spacing"] = 1.0 / spacing_xyz
+        fp["forward"], fp["right"], fp["up"] = camera.forward, camera.right, camera.true_up
+        fp["tan_x"], fp["tan_y"] = camera.tan_x, camera.tan_y
+        fp["delta"] = self.step * min(idx.spacing)
+        fp["ert"] = self.ert
+        (dlo, dhi), (glo, ghi) = tf.density_range, tf.gradient_range
+        nd, ng = tf.shape
+        fp["density_lo"], fp["density_scale"] = dlo, nd / (dhi - dlo)
+        fp["gradient_lo"], fp["gradient_scale"] = glo, ng / (ghi - glo)
+        fp["background"] = idx.background
+        fp["width"], fp["height"] = camera.width, camera.height
+        fp["tiles_x"] = lists.tiles_x
+        fp["fine_x"], fp["n_fine"] = fine_x, fine_x * fine_y
+        fp["n_tasks"], fp["k"], fp["nd"], fp["ng"] = n_tasks, self.k, nd, ng
+        fp["size"] = idx.shape[::-1]
+        fp["grid"] = idx.grid[::-1]
+        return fp
+
+    def _stats(self, counters, owner, lists, tasks, phase1_s, phase2_s, classify_s):
+        per_item = counters.astype(np.int64).reshape(self.work_groups, FINE * FINE, 5)
+        per_group = per_item.sum(axis=1)
+        totals = {name: int(per_group[:, c].sum()) for c, name in enumerate(COUNTER_FIELDS)}
+        comp = totals["compositions_k"] + totals["compositions_beyond"]
+        trav = totals["traversal_k"] + totals["traversal_beyond"]
+        counts = lists.counts()
+        return {
+            "phase1_seconds": phase1_s, "phase2_seconds": phase2_s, "classify_seconds": classify_s,
+            "k": self.k, **totals, "compositions": comp, "traversal_steps": trav,
+            "esl_efficiency": comp / (comp + trav) if comp + trav else 0.0,
+            "beyond_k_share": totals["compositions_beyond"] / comp if comp else 0.0,
+            "work_groups": self.work_groups, "tasks": int(len(tasks)),
+            "per_group": {name: per_group[:, c].tolist() for c, name in enumerate(COUNTER_FIELDS)}
+            | {"tasks": per_group[:, 4].tolist()},
+            "task_owner": owner[:len(tasks)].tolist(),
+            "list_entries": int(lists.entries.size), "list_blocks": int(lists.blocks.size),
+            "full_lists": int((counts >= self.k).sum()) if self.k else int(counts.size),
+            "skipped_blocks": int(lists.skipped_blocks),
+            "tiles": int(counts.size),
+        }
+
+
+def _fine_tile_weights(lists, fine_x, fine_y):
+    """Per fine tile: summed block cells over its 2x2 tiles' lists, plus one per tile so that empty
+    regions (every list empty, or k = 0) still weigh the cost of their rays."""
+    per = FINE // TILE
+    w = lists.tile_weights().reshape(lists.tiles_y, lists.tiles_x) + 1
+    padded = np.zeros((fine_y * per, fine_x * per), np.int64)
+    padded[:w.shape[0], :w.shape[1]] = w
+    return padded.reshape(fine_y, per, fine_x, per).sum(axis=(1, 3)).reshape(-1)
+
+
+def _check_int(name, v, lo):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+        raise RenderOptionError(f"{name} must be an integer >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _check_positive(name, v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise RenderOptionError(f"{name} must be a positive number, got {v!r}") from None
+    if not (np.isfinite(f) and f > 0):
+        raise RenderOptionError(f"{name} must be a positive number, got {v!r}")
+    return f

@@ -1,0 +1,190 @@
+// Phase II of Wang & JaJa: persistent work-groups (one per compute unit) take tasks, ranges of
+// Z-ordered fine tiles, from an atomic counter; each work-item casts the ray of one pixel of the
+// fine tile through its 2x2 tile's block list, then, if the list was full and the ray is not yet
+// opaque, on through the subcube grid, skipping subcubes the TF makes transparent.
+// Compile-time: SUBCUBE, LOG2_SUBCUBE, DENSITY_T, FINE (fine tile side in pixels).
+#include "layout.h"
+#include "sampling.h"
+
+#define GROUP_SIZE (FINE * FINE)
+
+// ceil/floor of x, clamped to [lo, hi] first so the int conversion is always defined.
+inline int ceil_clamped(float x, int lo, int hi)
+{
+    x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
+    int i = (int)x;
+    return i + ((float)i < x ? 1 : 0);
+}
+inline int floor_clamped(float x, int lo, int hi)
+{
+    x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
+    int i = (int)x;
+    return i - ((float)i > x ? 1 : 0);
+}
+
+inline float safe_inverse(float d) { return 1.0f / (d < 0.0f ? (d > -1e-20f ? -1e-20f : d) : (d < 1e-20f ? 1e-20f : d)); }
+
+__kernel __attribute__((reqd_work_group_size(GROUP_SIZE, 1, 1)))
+void render(__constant FrameParams* fp,
+            __global const DENSITY_T* brick_density,
+            __global const float* brick_gradient,
+            __global const int* brick_of,
+            __global const ulong* subcube_mask,
+            __global const float* table,
+            __global const int* tile_offsets,
+            __global const int* tile_blocks,
+            __global const Block* blocks,
+            __global const int* fine_tiles,
+            __global const int2* tasks,
+            __global volatile int* task_counter,
+            __global int* task_owner,
+            __global float* image,
+            __global ulong* counters)
+{
+    const int lid = get_local_id(0);
+    const int group = get_group_id(0);
+    __local int current_task;
+    ulong comp_k = 0, trav_k = 0, comp_b = 0, trav_b = 0, tasks_taken = 0;
+
+    const float ox = fp->eye[0], oy = fp->eye[1], oz = fp->eye[2];
+    const float delta = fp->delta, inv_delta = 1.0f / fp->delta, ert = fp->ert;
+    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+
+    for (;;) {
+        if (lid == 0)
+            current_task = atomic_inc(task_counter);
+        barrier(CLK_LOCAL_MEM_FENCE);
+        const int task = current_task;
+        barrier(CLK_LOCAL_MEM_FENCE);
+        if (task >= fp->n_tasks)
+            break;
+        if (lid == 0) {
+            task_owner[task] = group;
+            tasks_taken++;
+        }
+        const int2 range = tasks[task];
+        for (int f = range.x; f < range.y; ++f) {
+            const int ft = fine_tiles[f];
+            const int px = (ft % fp->fine_x) * FINE + lid % FINE;
+            const int py = (ft / fp->fine_x) * FINE + lid / FINE;
+            if (px >= fp->width || py >= fp->height)
+                continue;
+
+            // Ray through the pixel centre, in voxel coordinates; t stays world distance.
+            float u = (2.0f * ((float)px + 0.5f) / (float)fp->width - 1.0f) * fp->tan_x;
+            float v = (1.0f - 2.0f * ((float)py + 0.5f) / (float)fp->height) * fp->tan_y;
+            float wx = fp->forward[0] + u * fp->right[0] + v * fp->up[0];
+            float wy = fp->forward[1] + u * fp->right[1] + v * fp->up[1];
+            float wz = fp->forward[2] + u * fp->right[2] + v * fp->up[2];
+            float inv_len = 1.0f / sqrt(wx * wx + wy * wy + wz * wz);
+            float dx = wx * inv_len * fp->inv_spacing[0];
+            float dy = wy * inv_len * fp->inv_spacing[1];
+            float dz = wz * inv_len * fp->inv_spacing[2];
+            float ix = safe_inverse(dx), iy = safe_inverse(dy), iz = safe_inverse(dz);
+
+            float cr = 0.0f, cg = 0.0f, cb = 0.0f, ca = 0.0f;
+            // Volume box [0, size-1] by slabs.
+            float a0 = (0.0f - ox) * ix, a1 = (mx - ox) * ix;
+            float b0 = (0.0f - oy) * iy, b1 = (my - oy) * iy;
+            float c0 = (0.0f - oz) * iz, c1 = (mz - oz) * iz;
+            float t0 = a0 < a1 ? a0 : a1, t1 = a0 < a1 ? a1 : a0;
+            float s0 = b0 < b1 ? b0 : b1, s1 = b0 < b1 ? b1 : b0;
+            t0 = t0 > s0 ? t0 : s0;
+            t1 = t1 < s1 ? t1 : s1;
+            s0 = c0 < c1 ? c0 : c1;
+            s1 = c0 < c1 ? c1 : c0;
+            t0 = t0 > s0 ? t0 : s0;
+            t1 = t1 < s1 ? t1 : s1;
+            t0 = t0 > 0.0f ? t0 : 0.0f;
+            const int LIMIT = 1 << 30;
+            int i_next = ceil_clamped(t0 * inv_delta, 0, LIMIT);
+            int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta, -1, LIMIT) : -1;
+            int done = i_next > i_last;
+
+            // Within k: the tile's list, front to back.
+            const int tile = (py >> 1) * fp->tiles_x + (px >> 1);
+            const int e0 = tile_offsets[tile], e1 = tile_offsets[tile + 1];
+            for (int e = e0; e < e1 && !done; ++e) {
+                __global const Block* b = blocks + tile_blocks[e];
+                float p0 = ((float)b->lo[0] - ox) * ix, p1 = ((float)b->hi[0] - ox) * ix;
+                float q0 = ((float)b->lo[1] - oy) * iy, q1 = ((float)b->hi[1] - oy) * iy;
+                float r0 = ((float)b->lo[2] - oz) * iz, r1 = ((float)b->hi[2] - oz) * iz;
+                float tb0 = p0 < p1 ? p0 : p1, tb1 = p0 < p1 ? p1 : p0;
+                float w0 = q0 < q1 ? q0 : q1, w1 = q0 < q1 ? q1 : q0;
+                tb0 = tb0 > w0 ? tb0 : w0;
+                tb1 = tb1 < w1 ? tb1 : w1;
+                w0 = r0 < r1 ? r0 : r1;
+                w1 = r0 < r1 ? r1 : r0;
+                tb0 = tb0 > w0 ? tb0 : w0;
+                tb1 = tb1 < w1 ? tb1 : w1;
+                int ia = ceil_clamped(tb0 * inv_delta, i_next, LIMIT);
+                int ib = floor_clamped(tb1 * inv_delta, -1, i_last);
+                if (tb1 < tb0 || ia > ib) {
+                    trav_k++;
+                    continue;
+                }
+                for (int i = ia; i <= ib; ++i) {
+                    float t = (float)i * delta;
+                    Location L = locate(ox + t * dx, oy + t * dy, oz + t * dz, fp);
+                    if ((subcube_mask[L.sub] >> L.leaf) & 1UL) {
+                        composite(L, fp, brick_density, brick_gradient, brick_of, table, &cr, &cg, &cb, &ca);
+                        comp_k++;
+                        if (ca >= ert) {
+                            done = 1;
+                            break;
+                        }
+                    } else {
+                        trav_k++;
+                    }
+                }
+                i_next = ib + 1;
+            }
+
+            // Beyond k: only a full list can have missed blocks, all of them behind its last one.
+            if (!done && e1 - e0 >= fp->k) {
+                int i = i_next;
+                while (i <= i_last) {
+                    float t = (float)i * delta;
+                    Location L = locate(ox + t * dx, oy + t * dy, oz + t * dz, fp);
+                    ulong m = subcube_mask[L.sub];
+                    if (m == 0UL) {
+                        // Leap to the first sample past this subcube's box.
+                        float hx = (float)((ix > 0.0f ? L.sx + 1 : L.sx) * SUBCUBE);
+                        float hy = (float)((iy > 0.0f ? L.sy + 1 : L.sy) * SUBCUBE);
+                        float hz = (float)((iz > 0.0f ? L.sz + 1 : L.sz) * SUBCUBE);
+                        hx = hx > mx ? mx : hx;
+                        hy = hy > my ? my : hy;
+                        hz = hz > mz ? mz : hz;
+                        float tx = (hx - ox) * ix, ty = (hy - oy) * iy, tz = (hz - oz) * iz;
+                        float te = tx < ty ? tx : ty;
+                        te = te < tz ? te : tz;
+                        int ni = ceil_clamped(te * inv_delta, i + 1, LIMIT);
+                        i = ni;
+                        trav_b++;
+                        continue;
+                    }
+                    if ((m >> L.leaf) & 1UL) {
+                        composite(L, fp, brick_density, brick_gradient, brick_of, table, &cr, &cg, &cb, &ca);
+                        comp_b++;
+                        if (ca >= ert)
+                            break;
+                    } else {
+                        trav_b++;
+                    }
+                    ++i;
+                }
+            }
+            __global float* out = image + ((size_t)py * fp->width + px) * 4;
+            out[0] = cr;
+            out[1] = cg;
+            out[2] = cb;
+            out[3] = ca;
+        }
+    }
+    __global ulong* c = counters + ((size_t)group * GROUP_SIZE + lid) * N_COUNTERS;
+    c[0] = comp_k;
+    c[1] = trav_k;
+    c[2] = comp_b;
+    c[3] = trav_b;
+    c[4] = tasks_taken;
+}
