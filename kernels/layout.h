@@ -9,7 +9,7 @@ typedef struct {
     int lo[3];          // cell box [lo, hi] in voxel coordinates, x y z
     int hi[3];
     int kind;
-    int cells;
+    int weight;
 } Block;
 
 typedef struct {

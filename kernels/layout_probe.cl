@@ -7,7 +7,7 @@ __kernel void layout_probe(__global int* out)
 {
     int i = 0;
     out[i++] = (int)sizeof(Block);
-    out[i++] = OFF(Block, lo); out[i++] = OFF(Block, hi); out[i++] = OFF(Block, kind); out[i++] = OFF(Block, cells);
+    out[i++] = OFF(Block, lo); out[i++] = OFF(Block, hi); out[i++] = OFF(Block, kind); out[i++] = OFF(Block, weight);
     out[i++] = (int)sizeof(FrameParams);
     out[i++] = OFF(FrameParams, eye); out[i++] = OFF(FrameParams, inv_spacing); out[i++] = OFF(FrameParams, forward);
     out[i++] = OFF(FrameParams, right); out[i++] = OFF(FrameParams, up); out[i++] = OFF(FrameParams, tan_x);

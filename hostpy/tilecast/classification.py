@@ -81,7 +81,14 @@ class Classification:
             lo[where], hi[where] = a, b
         kind = np.where(level == depth, BLOCK_SUBCUBE, BLOCK_DIFFUSE_NODE).astype(np.int32)
         return {"level": level, "coord": coord, "lo": lo, "hi": hi, "kind": kind,
-                "cells": np.prod(hi - lo, axis=1)}
+                "weight": block_weight(lo, hi)}
+
+
+def block_weight(lo, hi):
+    """Expected ray work through a block, in cells: a ray crosses a box along one of its edges, so
+    its cost grows with the block's linear size, not its volume (weighting by volume made one
+    task of a frame with large diffuse nodes outweigh all the others several times over)."""
+    return np.maximum(np.rint((hi - lo).sum(axis=1) / 3.0), 1).astype(np.int64)
 
 
 _OCTANTS = np.array([[z, y, x] for z in (0, 1) for y in (0, 1) for x in (0, 1)], np.int64)

@@ -7,7 +7,7 @@ BLOCK_DTYPE = np.dtype([
     ("lo", np.int32, 3),
     ("hi", np.int32, 3),
     ("kind", np.int32),      # BLOCK_SUBCUBE or BLOCK_DIFFUSE_NODE
-    ("cells", np.int32),     # number of cells: the block's weight in the task list
+    ("weight", np.int32),     # expected ray work through it (classification.block_weight)
 ], align=True)
 
 BLOCK_SUBCUBE, BLOCK_DIFFUSE_NODE = 0, 1

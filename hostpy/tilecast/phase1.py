@@ -75,11 +75,11 @@ class TileLists:
         return np.diff(self.offsets)
 
     def tile_weights(self):
-        """Summed cells of the blocks on each tile's list."""
+        """Summed weights of the blocks on each tile's list."""
         w = np.zeros(self.tiles_x * self.tiles_y, np.int64)
         if self.entries.size:
             tile_of_entry = np.repeat(np.arange(w.size), self.counts())
-            np.add.at(w, tile_of_entry, self.blocks["cells"][self.entries].astype(np.int64))
+            np.add.at(w, tile_of_entry, self.blocks["weight"][self.entries].astype(np.int64))
         return w
 
 
@@ -152,7 +152,7 @@ def build_tile_lists(classification, camera, k, chunk=2048):
     table["lo"], table["hi"] = lo[used], hi[used]
     src = order[used]
     table["kind"] = cand["kind"][src]
-    table["cells"] = np.minimum(cand["cells"][src], np.iinfo(np.int32).max)
+    table["weight"] = np.minimum(cand["weight"][src], np.iinfo(np.int32).max)
     offsets = np.zeros(n_tiles + 1, np.int32)
     offsets[1:] = np.cumsum(np.bincount(tile, minlength=n_tiles))
     return TileLists(offsets, entries.astype(np.int32), table, tiles_x, tiles_y, k, skipped)

@@ -179,7 +179,7 @@ class Renderer:
 
 
 def _fine_tile_weights(lists, fine_x, fine_y):
-    """Per fine tile: summed block cells over its 2x2 tiles' lists, plus one per tile so that empty
+    """Per fine tile: summed block weights over its 2x2 tiles' lists, plus one per tile so that empty
     regions (every list empty, or k = 0) still weigh the cost of their rays."""
     per = FINE // TILE
     w = lists.tile_weights().reshape(lists.tiles_y, lists.tiles_x) + 1

@@ -1,0 +1,194 @@
+"""The `tilecast` command: render, info, histogram."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RenderOptionError, TilecastError
+
+
+def _atomic_write(path, write):
+    """Call write(file object) on a temporary file beside path, then rename it into place."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise RenderOptionError(f"output folder {parent} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=parent, prefix="." + path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _view(text):
+    try:
+        zen, azi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--view wants ZENITH,AZIMUTH in degrees, got {text!r}") from None
+    return zen, azi
+
+
+def _size(text):
+    try:
+        parts = [int(v) for v in text.lower().split("x")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size wants N or WxH, got {text!r}") from None
+    if len(parts) == 1:
+        parts = parts * 2
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"--size wants N or WxH, got {text!r}")
+    return tuple(parts)
+
+
+def _load(args):
+    from .io import load
+    return load(args.volume, background=args.background)
+
+
+def cmd_render(args):
+    from .camera import Camera
+    from .render import Renderer
+    from .transfer import TransferFunction, default_transfer_function
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".png":
+        raise RenderOptionError(f"output {out} must be a .png file")
+    vol = _load(args)
+    tf = TransferFunction.from_json(args.tf) if args.tf else None
+    width, height = args.size
+    zen, azi = args.view
+    cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
+                            fov=args.fov)
+    renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
+                        device=args.device, cache=not args.no_cache)
+    if tf is None:
+        tf = default_transfer_function(renderer.index)
+    frame = renderer.render(tf, cam)
+    if args.stats:
+        stats = dict(frame.stats, volume=str(args.volume), width=width, height=height, view=[zen, azi],
+                     distance=args.distance, device=renderer.rt.describe(),
+                     preprocess_seconds=renderer.index.preprocess_seconds, index=renderer.index.sizes())
+        _atomic_write(args.stats, lambda f: f.write(json.dumps(stats, indent=1).encode()))
+    frame.save(out)
+    s = frame.stats
+    print(f"{out}: {width}x{height}, Phase I {s['phase1_seconds'] * 1e3:.1f} ms, Phase II "
+          f"{s['phase2_seconds'] * 1e3:.1f} ms, {s['compositions']} compositions, ESL {s['esl_efficiency']:.1%}")
+
+
+def cmd_info(args):
+    from .preprocess import build_index
+    vol = _load(args)
+    idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache)
+    sizes = idx.sizes()
+    info = {
+        "file": str(args.volume), "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
+        "spacing_zyx": list(vol.spacing), "value_range": list(vol.value_range), "background": vol.background,
+        "gradient_max": idx.gradient_max, "subcube": idx.subcube, "subcube_grid_zyx": list(idx.grid),
+        "bono_depth": idx.depth, "bricks": idx.n_bricks, "background_subcubes": int(np.prod(idx.grid)) - idx.n_bricks,
+        **sizes, "preprocess_seconds": idx.preprocess_seconds, "from_cache": bool(idx.from_cache),
+    }
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return
+    mb = lambda b: f"{b / 1e6:.2f} MB"
+    print(f"{info['file']}\n  shape_zyx {tuple(vol.shape)}  dtype {vol.dtype}  spacing_zyx {vol.spacing}\n"
+          f"  values [{vol.value_range[0]:g}, {vol.value_range[1]:g}]  background {vol.background:g}  "
+          f"max |grad| {idx.gradient_max:.4g}\n"
+          f"  subcubes {idx.subcube}^3 cells, grid {idx.grid}, {idx.n_bricks} indexed, "
+          f"{info['background_subcubes']} background; BONO depth {idx.depth}\n"
+          f"  index: BONO {mb(sizes['bono_bytes'])} ({sizes['bono_share']:.1%} of data), subcube octrees "
+          f"{mb(sizes['octree_bytes'])} ({sizes['octree_share']:.1%}), bricked vertex data "
+          f"{mb(sizes['brick_bytes'])} ({sizes['brick_share']:.1%})\n"
+          f"  preprocessing {idx.preprocess_seconds:.2f} s" + (" (index loaded from cache)" if idx.from_cache else ""))
+
+
+def cmd_histogram(args):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    from .preprocess import build_index
+    out = Path(args.output)
+    if out.suffix.lower() != ".png":
+        raise RenderOptionError(f"output {out} must be a .png file")
+    vol = _load(args)
+    idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache)
+    (d0, d1), (g0, g1) = idx.hist_density_range, idx.hist_gradient_range
+    fig, ax = plt.subplots(figsize=(6, 5), dpi=120)
+    hist = idx.histogram.T.astype(float)
+    im = ax.imshow(np.where(hist > 0, hist, np.nan), origin="lower", aspect="auto", extent=(d0, d1, g0, g1),
+                   norm=LogNorm(vmin=1, vmax=max(hist.max(), 1)), cmap="magma", interpolation="nearest")
+    ax.set_facecolor("black")
+    ax.set_xlabel("density")
+    ax.set_ylabel("gradient magnitude (data units / world unit)")
+    ax.set_title(f"{vol.name}: vertices per bin (log)")
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    _atomic_write(out, lambda f: fig.savefig(f, format="png"))
+    plt.close(fig)
+    print(f"{out}: 2-D histogram {idx.histogram.shape[0]}x{idx.histogram.shape[1]} bins")
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="tilecast", description="Direct volume rendering on CPUs through OpenCL.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def volume_args(sp):
+        sp.add_argument("volume", help=".json sidecar (+ .raw/.raw.gz), .raw/.raw.gz, .npy, .nrrd or .nhdr")
+        sp.add_argument("--background", type=float, default=None,
+                        help="value of background subcubes left out of the index (default: the minimum)")
+        sp.add_argument("--subcube", type=int, default=4, help="subcube size in cells, 4 or 8 (default 4)")
+        sp.add_argument("--no-cache", action="store_true", help="do not read or write the index cache")
+
+    r = sub.add_parser("render", help="render an image")
+    volume_args(r)
+    r.add_argument("-o", "--output", required=True, help="output PNG")
+    r.add_argument("--tf", help="transfer function JSON (default: derived from the 2-D histogram)")
+    r.add_argument("--view", type=_view, default=(45.0, 102.0), help="ZENITH,AZIMUTH in degrees (default 45,102)")
+    r.add_argument("--distance", default="far", help="far, close or a distance in world units (default far)")
+    r.add_argument("--size", type=_size, default=(512, 512), help="N or WxH pixels (default 512)")
+    r.add_argument("--fov", type=float, default=30.0, help="vertical field of view in degrees (default 30)")
+    r.add_argument("--k", type=int, default=70, help="Phase I list length bound; 0 = image order (default 70)")
+    r.add_argument("--step", type=float, default=0.5, help="sample step in smallest voxel spacings (default 0.5)")
+    r.add_argument("--ert", type=float, default=0.99, help="early ray termination opacity (default 0.99)")
+    r.add_argument("--device", default=None, help="OpenCL device: substring of its name or P:D (default: PoCL CPU)")
+    r.add_argument("--stats", help="write frame counters and timings to this JSON file")
+    r.set_defaults(func=cmd_render)
+
+    i = sub.add_parser("info", help="volume and index facts")
+    volume_args(i)
+    i.add_argument("--json", action="store_true", help="print JSON")
+    i.set_defaults(func=cmd_info)
+
+    h = sub.add_parser("histogram", help="2-D histogram (density x gradient magnitude), log scale")
+    volume_args(h)
+    h.add_argument("-o", "--output", required=True, help="output PNG")
+    h.set_defaults(func=cmd_histogram)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except TilecastError as e:
+        print(f"tilecast: error: {e}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("tilecast: error: out of memory (try a smaller --size or volume)", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
