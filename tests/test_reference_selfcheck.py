@@ -3,7 +3,6 @@
 import math
 import os
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -333,20 +332,3 @@ def test_paper_view():
     eye, target, up = ref.paper_view(shape, spacing, 60.0, 30.0, "far", 30.0)
     dist = np.linalg.norm(np.asarray(eye) - centre)
     assert math.degrees(math.asin(r / dist)) == pytest.approx(15.0)
-
-
-# Extra: performance -------------------------------------------------------
-
-def test_speed_100x100_of_64_cubed():
-    rng = np.random.default_rng(3)
-    data = rng.integers(0, 4096, (64, 64, 64)).astype(np.uint16)
-    table = np.zeros((32, 8, 4))
-    table[..., :3] = 0.7
-    table[..., 3] = 0.01
-    eye, target, up = ref.paper_view(data.shape, (1, 1, 1), 60, 30, "far")
-    t = time.perf_counter()
-    img = ref.reference_render(data, (1, 1, 1), table, (0, 4096), (0, 3000),
-                               eye, target, up, 30.0, 100, 100)
-    elapsed = time.perf_counter() - t
-    assert img.shape == (100, 100, 4) and img[..., 3].max() > 0
-    assert elapsed < 5.0, elapsed

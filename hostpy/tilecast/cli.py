@@ -3,30 +3,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write, check_output_path
 from .errors import RenderOptionError, TilecastError
-
-
-def _atomic_write(path, write):
-    """Call write(file object) on a temporary file beside path, then rename it into place."""
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise RenderOptionError(f"output folder {parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _view(text):
@@ -59,9 +42,11 @@ def cmd_render(args):
     from .render import Renderer
     from .transfer import TransferFunction, default_transfer_function
 
-    out = Path(args.output)
+    out = check_output_path(args.output)
     if out.suffix.lower() != ".png":
         raise RenderOptionError(f"output {out} must be a .png file")
+    if args.stats:
+        check_output_path(args.stats)
     vol = _load(args)
     tf = TransferFunction.from_json(args.tf) if args.tf else None
     width, height = args.size
@@ -77,7 +62,7 @@ def cmd_render(args):
         stats = dict(frame.stats, volume=str(args.volume), width=width, height=height, view=[zen, azi],
                      distance=args.distance, device=renderer.rt.describe(),
                      preprocess_seconds=renderer.index.preprocess_seconds, index=renderer.index.sizes())
-        _atomic_write(args.stats, lambda f: f.write(json.dumps(stats, indent=1).encode()))
+        atomic_write(args.stats, lambda f: f.write(json.dumps(stats, indent=1).encode()))
     frame.save(out)
     s = frame.stats
     print(f"{out}: {width}x{height}, Phase I {s['phase1_seconds'] * 1e3:.1f} ms, Phase II "
@@ -118,7 +103,7 @@ def cmd_histogram(args):
     from matplotlib.colors import LogNorm
 
     from .preprocess import build_index
-    out = Path(args.output)
+    out = check_output_path(args.output)
     if out.suffix.lower() != ".png":
         raise RenderOptionError(f"output {out} must be a .png file")
     vol = _load(args)
@@ -134,7 +119,7 @@ def cmd_histogram(args):
     ax.set_title(f"{vol.name}: vertices per bin (log)")
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
-    _atomic_write(out, lambda f: fig.savefig(f, format="png"))
+    atomic_write(out, lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
     print(f"{out}: 2-D histogram {idx.histogram.shape[0]}x{idx.histogram.shape[1]} bins")
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .errors import RenderOptionError
 
 INDEX_FORMAT = 3          # bump when the layout of a cached index changes
@@ -137,16 +137,8 @@ class VolumeIndex:
         meta["dtype"] = str(self.dtype)
         meta["key"] = key
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda f: np.savez(f, **arrays))
 
     _META = ("subcube", "shape", "spacing", "background", "dtype", "data_nbytes", "gradient_max",
              "value_range", "hist_density_range", "hist_gradient_range", "preprocess_seconds")

@@ -1,14 +1,12 @@
 """Renderer and Frame: the two phases of Wang & JaJa put together for one volume."""
 from __future__ import annotations
 
-import os
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
 from . import clrt
+from .atomic import atomic_write
 from .camera import Camera
 from .classification import Classification
 from .errors import RenderOptionError, TilecastError
@@ -35,15 +33,7 @@ class Frame:
     def save(self, path):
         """PNG of the image over a black background (written to a temporary name, then renamed)."""
         from PIL import Image
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix="." + path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                Image.fromarray(self.to_uint8(), "RGB").save(f, format="PNG")
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(path, lambda f: Image.fromarray(self.to_uint8(), "RGB").save(f, format="PNG"))
 
 
 class Renderer:

@@ -1,0 +1,138 @@
+"""The command line: happy paths write what they say, bad input exits 2 with a message naming the
+problem and leaves no output file (not even a temporary one) behind."""
+import gzip
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tilecast.cli import main
+
+
+@pytest.fixture
+def vol_json(tmp_path):
+    rng = np.random.default_rng(7)
+    data = np.zeros((12, 13, 14), np.uint8)
+    data[3:9, 4:10, 2:12] = rng.integers(40, 255, size=(6, 6, 10), dtype=np.uint8)
+    (tmp_path / "v.raw").write_bytes(data.tobytes())
+    (tmp_path / "v.json").write_text(json.dumps({"shape_zyx": [12, 13, 14], "dtype": "uint8",
+                                                 "spacing_zyx": [1.0, 1.0, 1.5]}))
+    return tmp_path / "v.json"
+
+
+def run(argv, capsys):
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr()
+
+
+def assert_nothing_written(folder, before):
+    assert sorted(p.name for p in folder.iterdir()) == before
+
+
+def test_render_info_histogram(vol_json, tmp_path, capsys):
+    out, stats = tmp_path / "o.png", tmp_path / "s.json"
+    code, cap = run(["render", vol_json, "-o", out, "--size", "40x30", "--stats", stats, "--no-cache"], capsys)
+    assert code == 0, cap.err
+    img = np.asarray(Image.open(out))
+    assert img.shape == (30, 40, 3) and img.max() > 0
+    s = json.loads(stats.read_text())
+    assert s["compositions"] == s["compositions_k"] + s["compositions_beyond"]
+    assert s["width"] == 40 and s["height"] == 30
+    code, cap = run(["info", vol_json, "--json", "--no-cache"], capsys)
+    assert code == 0 and json.loads(cap.out)["shape_zyx"] == [12, 13, 14]
+    code, cap = run(["histogram", vol_json, "-o", tmp_path / "h.png", "--no-cache"], capsys)
+    assert code == 0 and (tmp_path / "h.png").stat().st_size > 0
+
+
+def _write(tmp_path, name, data, meta):
+    (tmp_path / f"{name}.raw").write_bytes(data)
+    (tmp_path / f"{name}.json").write_text(json.dumps(meta))
+    return tmp_path / f"{name}.json"
+
+
+BAD_VOLUMES = {
+    "size_mismatch": (lambda p: _write(p, "a", b"\0" * 100, {"shape_zyx": [5, 5, 5], "dtype": "uint8"}), "expected 125"),
+    "unknown_dtype": (lambda p: _write(p, "b", b"\0" * 125, {"shape_zyx": [5, 5, 5], "dtype": "complex64"}), "complex64"),
+    "dims_below_2": (lambda p: _write(p, "c", b"\0" * 25, {"shape_zyx": [1, 5, 5], "dtype": "uint8"}), "at least 2"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_VOLUMES))
+def test_bad_volume_exits_2(case, tmp_path, capsys):
+    make, needle = BAD_VOLUMES[case]
+    path = make(tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    code, cap = run(["render", path, "-o", tmp_path / "out.png", "--no-cache"], capsys)
+    assert code == 2
+    assert needle in cap.err and "tilecast: error:" in cap.err
+    assert_nothing_written(tmp_path, before)
+
+
+def test_missing_sidecar(tmp_path, capsys):
+    (tmp_path / "lonely.raw").write_bytes(b"\0" * 8)
+    code, cap = run(["render", tmp_path / "lonely.raw", "-o", tmp_path / "o.png"], capsys)
+    assert code == 2 and "lonely.json" in cap.err and not (tmp_path / "o.png").exists()
+
+
+def test_corrupt_gzip(tmp_path, capsys):
+    blob = gzip.compress(b"\1" * 125)
+    (tmp_path / "z.raw.gz").write_bytes(blob[:len(blob) // 2])
+    (tmp_path / "z.json").write_text(json.dumps({"shape_zyx": [5, 5, 5], "dtype": "uint8"}))
+    code, cap = run(["render", tmp_path / "z.json", "-o", tmp_path / "o.png", "--no-cache"], capsys)
+    assert code == 2 and "z.raw.gz" in cap.err and not (tmp_path / "o.png").exists()
+
+
+def test_nan_volume(tmp_path, capsys):
+    a = np.ones((4, 4, 4), np.float32)
+    a[1, 2, 3] = np.nan
+    np.save(tmp_path / "n.npy", a)
+    code, cap = run(["render", tmp_path / "n.npy", "-o", tmp_path / "o.png", "--no-cache"], capsys)
+    assert code == 2 and "NaN" in cap.err and "(1, 2, 3)" in cap.err and not (tmp_path / "o.png").exists()
+
+
+@pytest.mark.parametrize("spec,needle", [
+    ({"density_range": [0, 255], "gradient_range": [0, 10], "table": [[[0.1, 0.2, 0.3]]]}, "shape"),
+    ({"density_range": [5, 5], "gradient_range": [0, 10], "table": [[[0.1, 0.2, 0.3, 0.4]]]}, "lo < hi"),
+    ({"density_range": [0, 255], "gradient_range": [9, 1], "table": [[[0.1, 0.2, 0.3, 0.4]]]}, "lo < hi"),
+    ({"density_range": [0, 255], "gradient_range": [0, 1], "table": [[[0.1, 0.2, 0.3, 1.5]]]}, "[0, 1]"),
+    ({"gradient_range": [0, 1], "table": [[[0.1, 0.2, 0.3, 0.5]]]}, "density_range"),
+])
+def test_bad_transfer_function(spec, needle, vol_json, tmp_path, capsys):
+    (tmp_path / "tf.json").write_text(json.dumps(spec))
+    code, cap = run(["render", vol_json, "--tf", tmp_path / "tf.json", "-o", tmp_path / "o.png", "--no-cache"], capsys)
+    assert code == 2 and needle in cap.err and "tf.json" in cap.err
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_tf_json_that_does_not_parse(vol_json, tmp_path, capsys):
+    (tmp_path / "tf.json").write_text("{ not json")
+    code, cap = run(["render", vol_json, "--tf", tmp_path / "tf.json", "-o", tmp_path / "o.png"], capsys)
+    assert code == 2 and "not valid JSON" in cap.err
+
+
+@pytest.mark.parametrize("opts,needle", [
+    (["--k", "-1"], "k must be an integer >= 0"),
+    (["--size", "100000"], "100000x100000"),
+    (["--size", "0x10"], "0x10"),
+    (["--step", "0"], "step"),
+    (["--ert", "1.5"], "ert"),
+    (["--subcube", "3"], "subcube"),
+])
+def test_bad_options(opts, needle, vol_json, tmp_path, capsys):
+    code, cap = run(["render", vol_json, "-o", tmp_path / "o.png", "--no-cache", *opts], capsys)
+    assert code == 2 and needle in cap.err
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_output_folder_missing(vol_json, tmp_path, capsys):
+    code, cap = run(["render", vol_json, "-o", tmp_path / "nope" / "o.png", "--no-cache"], capsys)
+    assert code == 2 and "nope" in cap.err
+
+
+def test_exit_status_of_the_real_command(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tilecast", "info", str(tmp_path / "missing.json")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "missing.json" in proc.stderr
