@@ -44,11 +44,9 @@ void render(__constant FrameParams* fp,
     const int lid = get_local_id(0);
     const int group = get_group_id(0);
     __local int current_task;
-    ulong comp_k = 0, trav_k = 0, comp_b = 0, trav_b = 0, tasks_taken = 0;
-
-    const float ox = fp->eye[0], oy = fp->eye[1], oz = fp->eye[2];
-    const float delta = fp->delta, inv_delta = 1.0f / fp->delta, ert = fp->ert;
-    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+    // Totals live across the task loop's barriers, where PoCL keeps private values in per-work-item
+    // memory arrays: the ray loops count in task-local variables and add them here once per task.
+    ulong total_comp_k = 0, total_trav_k = 0, total_comp_b = 0, total_trav_b = 0, tasks_taken = 0;
 
     for (;;) {
         if (lid == 0)
@@ -62,6 +60,10 @@ void render(__constant FrameParams* fp,
             task_owner[task] = group;
             tasks_taken++;
         }
+        const float ox = fp->eye[0], oy = fp->eye[1], oz = fp->eye[2];
+        const float delta = fp->delta, inv_delta = 1.0f / fp->delta, ert = fp->ert;
+        const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+        uint comp_k = 0, trav_k = 0, comp_b = 0, trav_b = 0;
         const int2 range = tasks[task];
         for (int f = range.x; f < range.y; ++f) {
             const int ft = fine_tiles[f];
@@ -180,11 +182,15 @@ void render(__constant FrameParams* fp,
             out[2] = cb;
             out[3] = ca;
         }
+        total_comp_k += comp_k;
+        total_trav_k += trav_k;
+        total_comp_b += comp_b;
+        total_trav_b += trav_b;
     }
     __global ulong* c = counters + ((size_t)group * GROUP_SIZE + lid) * N_COUNTERS;
-    c[0] = comp_k;
-    c[1] = trav_k;
-    c[2] = comp_b;
-    c[3] = trav_b;
+    c[0] = total_comp_k;
+    c[1] = total_trav_k;
+    c[2] = total_comp_b;
+    c[3] = total_trav_b;
     c[4] = tasks_taken;
 }

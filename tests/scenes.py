@@ -224,19 +224,17 @@ def tf_1d(vol, nd=256):
 
 
 def tf_gradient_band(vol, nd=256, ng=64):
-    """2-D: opacity only where |grad| lies in a band (3%..60% of the max, a raised-cosine bump),
-    times a gentle ramp over density; smooth along both axes."""
+    """2-D: opacity only where |grad| lies in a band (2%..72% of the max: a tent peaking at 37%),
+    times a gentle ramp over density; smooth along both axes (a tent has the smallest largest
+    bin-to-bin step of all bumps of its height and support)."""
     x = _centres(nd)
     g = _centres(ng)
-    lo, hi = 0.03, 0.60
-    u = np.clip((g - lo) / (hi - lo), 0.0, 1.0)
-    band = 0.5 * (1.0 - np.cos(2.0 * math.pi * u))
-    band[(g < lo) | (g > hi)] = 0.0
-    dens = np.interp(x, [0.0, 1.0], [0.35, 1.0])
+    band = np.interp(g, [0.0, 0.02, 0.37, 0.72, 1.0], [0.0, 0.0, 1.0, 0.0, 0.0])
+    dens = np.interp(x, [0.0, 1.0], [0.4, 1.0])
     table = np.empty((nd, ng, 4))
     table[..., :3] = _colour_ramp(x)[:, None, :]
     table[..., 1] += 0.15 * g[None, :]
-    table[..., 3] = 0.03 * dens[:, None] * band[None, :]
+    table[..., 3] = 0.035 * dens[:, None] * band[None, :]
     return _tf(vol, table, "tf_gradient_band")
 
 

@@ -159,10 +159,16 @@ def build_parser():
     volume_args(h)
     h.add_argument("-o", "--output", required=True, help="output PNG")
     h.set_defaults(func=cmd_histogram)
+
+    sub.add_parser("bench", help="the paper's benchmark tables (tilecast bench --help)", add_help=False)
     return p
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bench"]:  # its own argument parser lives with the benchmark
+        from .bench.run import main as bench_main
+        return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         args.func(args)

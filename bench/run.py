@@ -1,0 +1,85 @@
+"""`tilecast bench`: the paper's Tables I-IV and VI (and a k sweep) on any OpenCL device.
+Writes one JSON file with every raw measurement and a Markdown report with the tables."""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+from tilecast.atomic import atomic_write
+
+from .datasets import PAPER_DATASETS, data_dir, generated_sphere_shells, load_dataset
+from .protocol import VIEWS, mean_over_views, measure_views
+from . import tables
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="tilecast bench", description=__doc__)
+    p.add_argument("--quick", action="store_true", help="bonsai only, 512², k in {0, 70}, 1 repeat (a few minutes)")
+    p.add_argument("--datasets", default=",".join(PAPER_DATASETS), help="comma list of ../shared/data names")
+    p.add_argument("--generated", default="", help="comma list of sizes n for generated n^3 volumes")
+    p.add_argument("--data", default=None, help="folder of NAME.json + NAME.raw.gz volumes")
+    p.add_argument("--sizes", default="512,1024", help="comma list of square screen sizes")
+    p.add_argument("--distances", default="far,close")
+    p.add_argument("--k", type=int, default=70, help="k of Tables II, IV, VI (default 70)")
+    p.add_argument("--sweep", default="", help="comma list of k for the k sweep, e.g. 0,10,20,...,100")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    import tilecast as tc
+    args = parse_args(argv)
+    if args.quick:
+        args.datasets, args.sizes, args.repeats, args.distances = "bonsai", "512", 1, "far"
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rt = tc.clrt.default_runtime(args.device)
+    env = {"device": rt.describe(), "python": sys.version.split()[0], "machine": platform.machine(),
+           "started": time.strftime("%Y-%m-%d %H:%M:%S"), "argv": sys.argv[1:] if argv is None else list(argv)}
+    print(f"device: {env['device']}")
+    folder = data_dir(args.data)
+    volumes = []
+    for name in filter(None, args.datasets.split(",")):
+        if folder is None:
+            print(f"skipping {name}: no data folder (give --data)")
+            continue
+        volumes.append(load_dataset(name, folder))
+    volumes += [generated_sphere_shells(int(n)) for n in filter(None, args.generated.split(","))]
+    sizes = [int(s) for s in args.sizes.split(",")]
+    distances = args.distances.split(",")
+    results = {"env": env, "datasets": []}
+    for vol in volumes:
+        renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True)
+        idx = renderer.index
+        tf = tc.default_transfer_function(idx)
+        entry = {"name": vol.name, "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
+                 "index": idx.sizes(), "preprocess_seconds": idx.preprocess_seconds,
+                 "index_from_cache": bool(idx.from_cache), "runs": []}
+        for size in sizes:
+            for dist in distances:
+                for k in sorted({0, args.k}):
+                    t = time.perf_counter()
+                    recs = measure_views(renderer, tf, vol, dist, size, k, repeats=args.repeats)
+                    entry["runs"].append({"size": size, "distance": dist, "k": k, "views": recs})
+                    print(f"{vol.name} {size}² {dist} k={k}: "
+                          f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps "
+                          f"({time.perf_counter() - t:.0f} s)")
+        if args.sweep:
+            size = sizes[-1]
+            for k in [int(v) for v in args.sweep.split(",")]:
+                recs = measure_views(renderer, tf, vol, distances[0], size, k, repeats=args.repeats)
+                entry.setdefault("sweep", []).append({"size": size, "distance": distances[0], "k": k, "views": recs})
+        results["datasets"].append(entry)
+    stem = "quick" if args.quick else "bench"
+    atomic_write(out / f"{stem}.json", lambda f: f.write(json.dumps(results, indent=1).encode()))
+    report = tables.report(results)
+    atomic_write(out / f"{stem}.md", lambda f: f.write(report.encode()))
+    print(report)
+    print(f"wrote {out / (stem + '.json')} and {out / (stem + '.md')}")
+    return 0

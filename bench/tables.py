@@ -1,0 +1,95 @@
+"""Markdown tables in the layout of the paper's Tables I-IV and VI, from bench/run.py's JSON."""
+from __future__ import annotations
+
+import statistics
+
+from .protocol import mean_over_views
+
+
+def _table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _runs(entry, size=None, distance=None, k=None):
+    return [r for r in entry["runs"] if (size is None or r["size"] == size)
+            and (distance is None or r["distance"] == distance) and (k is None or r["k"] == k)]
+
+
+def report(results):
+    env = results["env"]["device"]
+    parts = [f"# tilecast bench\n\nDevice: {env['device']} — {env['platform_version']} — driver {env['driver']} — "
+             f"{env['compute_units']} compute units. Started {results['env']['started']}. Timings are medians over "
+             "repeats after one warm-up frame, averaged over the six paper views.\n"]
+    rows = []
+    for e in results["datasets"]:
+        s = e["index"]
+        rows.append([e["name"], "×".join(map(str, e["shape_zyx"][::-1])) + f" {e['dtype']}", f"{s['data_bytes'] / 1e6:.1f}",
+                     f"{s['bono_bytes'] / 1e6:.2f} ({s['bono_share']:.1%})", f"{s['octree_bytes'] / 1e6:.2f} ({s['octree_share']:.1%})",
+                     f"{s['brick_bytes'] / 1e6:.1f}", f"{e['preprocess_seconds']:.2f}"])
+    parts.append("## Table I: index sizes and preprocessing\n\n" + _table(
+        ["dataset", "grid", "data MB", "BONO MB", "subcube octrees MB", "bricks MB", "preprocess s"], rows))
+
+    rows2, rows3, rows4, rows6 = [], [], [], []
+    for e in results["datasets"]:
+        sizes = sorted({r["size"] for r in e["runs"]})
+        ks = sorted({r["k"] for r in e["runs"]})
+        kstar = max(ks)
+        for size in sizes:
+            for dist in sorted({r["distance"] for r in e["runs"]}):
+                run = _runs(e, size, dist, kstar)
+                base = _runs(e, size, dist, 0)
+                if not run:
+                    continue
+                v = run[0]["views"]
+                c = lambda key, recs=v: mean_over_views(recs, ("counters", key))
+                rows2.append([e["name"], f"{size}²", dist, kstar,
+                              f"{mean_over_views(v, ('phase1_seconds', 'median')):.3f}",
+                              f"{mean_over_views(v, ('phase2_seconds', 'median')):.3f}",
+                              f"{c('compositions_k') / 1e3:,.0f}", f"{c('compositions_beyond') / 1e3:,.0f}",
+                              f"{c('beyond_k_share'):.2%}"])
+                fps = 1 / mean_over_views(v, ("frame_seconds", "median"))
+                fps0 = 1 / mean_over_views(base[0]["views"], ("frame_seconds", "median")) if base else float("nan")
+                rows4.append([e["name"], f"{size}²", dist, f"{fps:.2f}", f"{fps0:.2f}", f"{fps / fps0:.2f}"])
+                if base and kstar:
+                    b = base[0]["views"]
+                    t0, tk = mean_over_views(b, ("counters", "traversal_steps")), c("traversal_steps")
+                    e0, ek = mean_over_views(b, ("counters", "esl_efficiency")), c("esl_efficiency")
+                    rows3.append([e["name"], f"{size}²", dist, f"{c('compositions') / 1e6:.1f}", f"{t0 / 1e6:.1f}",
+                                  f"{tk / 1e6:.1f}", f"{e0:.1%}", f"{ek:.1%}", f"{ek / e0:.2f}"])
+                comp = _group_sum(v, "compositions")
+                trav = _group_sum(v, "traversal")
+                tasks = _group_sum(v, "tasks")
+                rows6.append([e["name"], f"{size}²", dist, " / ".join(f"{x / 1e6:.2f}" for x in comp),
+                              f"{_cv(comp):.1%}", " / ".join(f"{x / 1e6:.2f}" for x in trav), f"{_cv(trav):.1%}",
+                              " / ".join(str(int(x)) for x in tasks)])
+    parts.append("## Table II: Phase I and II seconds, compositions (×10³) within k and beyond\n\n" + _table(
+        ["dataset", "screen", "view", "k", "Phase I s", "Phase II s", "k-list", "beyond", "beyond %"], rows2))
+    parts.append("## Table III: compositions and traversal steps (×10⁶), k = 0 and k = k*\n\n" + _table(
+        ["dataset", "screen", "view", "CP both", "traversal k=0", "traversal k*", "ESL k=0", "ESL k*", "ratio"], rows3))
+    parts.append("## Table IV: frames per second\n\n" + _table(
+        ["dataset", "screen", "view", "fps (k*)", "fps (k=0)", "speed-up"], rows4))
+    parts.append("## Table VI: per-work-group compositions and traversal steps (×10⁶, summed over views), tasks\n\n"
+                 + _table(["dataset", "screen", "view", "compositions", "σ/mean", "traversal", "σ/mean", "tasks"], rows6))
+    for e in results["datasets"]:
+        if e.get("sweep"):
+            rows = [[s["k"], f"{mean_over_views(s['views'], ('frame_seconds', 'median')):.3f}",
+                     f"{mean_over_views(s['views'], ('phase1_seconds', 'median')):.3f}",
+                     f"{mean_over_views(s['views'], ('counters', 'beyond_k_share')):.2%}",
+                     f"{mean_over_views(s['views'], ('counters', 'esl_efficiency')):.1%}"] for s in e["sweep"]]
+            parts.append(f"## k sweep: {e['name']} {e['sweep'][0]['size']}² {e['sweep'][0]['distance']}\n\n"
+                         + _table(["k", "frame s", "Phase I s", "beyond %", "ESL"], rows))
+    return "\n\n".join(parts) + "\n"
+
+
+def _group_sum(views, what):
+    keys = {"compositions": ("compositions_k", "compositions_beyond"),
+            "traversal": ("traversal_k", "traversal_beyond"), "tasks": ("tasks",)}[what]
+    n = len(views[0]["per_group"]["tasks"])
+    return [sum(v["per_group"][key][g] for v in views for key in keys) for g in range(n)]
+
+
+def _cv(values):
+    m = statistics.mean(values)
+    return statistics.pstdev(values) / m if m else 0.0
