@@ -102,7 +102,7 @@ def build_tile_lists(classification, camera, k, chunk=2048):
     order, lo, hi, rect = order[on_screen], lo[on_screen], hi[on_screen], rect[on_screen]
 
     counts = np.zeros(n_tiles, np.int64)
-    kept_tiles, kept_blocks = [], []
+    kept = []                                                   # (tile, rank in tile, block) per chunk
     skipped = 0
     start = 0
     while start < order.size:
@@ -117,42 +117,45 @@ def build_tile_lists(classification, camera, k, chunk=2048):
         live = n_full < wid * hgt
         skipped += int((~live).sum())
         ids = np.arange(start, stop)[live]
-        r, wid, hgt = r[live], wid[live], hgt[live]
-        area = wid * hgt
+        r, wid, area = r[live], wid[live], (wid * hgt)[live]
         if ids.size:
+            # (block, tile) pairs in block order, then grouped by tile keeping block order: a sort
+            # of tile << 32 | pair index (distinct keys, so the fast unstable sort is stable here).
             pair_block = np.repeat(ids, area)
-            first = np.repeat(np.cumsum(area) - area, area)
-            local = np.arange(pair_block.size) - first
+            local = np.arange(pair_block.size) - np.repeat(np.cumsum(area) - area, area)
             wrep = np.repeat(wid, area)
-            tx = np.repeat(r[:, 0], area) + local % wrep
-            ty = np.repeat(r[:, 1], area) + local // wrep
-            tile = ty * tiles_x + tx
-            open_ = counts[tile] < k
-            tile, pair_block = tile[open_], pair_block[open_]
-            srt = np.argsort(tile, kind="stable")          # pairs are in block order: stable keeps it
-            tile, pair_block = tile[srt], pair_block[srt]
-            run_start = np.r_[0, np.flatnonzero(np.diff(tile)) + 1]
-            rank = np.arange(tile.size) - np.repeat(run_start, np.diff(np.r_[run_start, tile.size])) + counts[tile]
+            tile = (np.repeat(r[:, 1], area) + local // wrep) * tiles_x + np.repeat(r[:, 0], area) + local % wrep
+            key = (tile << 32) | np.arange(tile.size, dtype=np.int64)
+            key.sort()
+            tile = key >> 32
+            pair_block = pair_block[key & 0xFFFFFFFF]
+            boundary = np.empty(tile.size, bool)
+            boundary[0] = True
+            np.not_equal(tile[1:], tile[:-1], out=boundary[1:])
+            run_start = np.flatnonzero(boundary)
+            rank = np.arange(tile.size) - run_start[np.cumsum(boundary) - 1] + counts[tile]
             ok = rank < k
-            tile, pair_block = tile[ok], pair_block[ok]
+            tile, rank, pair_block = tile[ok], rank[ok], pair_block[ok]
             counts += np.bincount(tile, minlength=n_tiles)
-            kept_tiles.append(tile)
-            kept_blocks.append(pair_block)
+            kept.append((tile, rank, pair_block))
         start = stop
         chunk *= 2
-    if not kept_tiles:
-        return TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
-                         tiles_x, tiles_y, k, skipped)
-    tile = np.concatenate(kept_tiles)
-    blk = np.concatenate(kept_blocks)
-    srt = np.argsort(tile, kind="stable")                   # chunks are in order too
-    tile, blk = tile[srt], blk[srt]
-    used, entries = np.unique(blk, return_inverse=True)     # compact block table, front-to-back ids
-    table = np.zeros(used.size, BLOCK_DTYPE)
-    table["lo"], table["hi"] = lo[used], hi[used]
-    src = order[used]
+    offsets = np.zeros(n_tiles + 1, np.int32)
+    offsets[1:] = np.cumsum(counts)
+    if not kept:
+        return TileLists(offsets, np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE), tiles_x, tiles_y, k, skipped)
+    n_entries = int(offsets[-1])
+    entries = np.empty(n_entries, np.int64)
+    for tile, rank, blk in kept:                                 # a few chunks, not tiles
+        entries[offsets[tile] + rank] = blk
+    # Compact block table holding only listed blocks; ids stay in front-to-back order.
+    used = np.zeros(order.size, bool)
+    used[entries] = True
+    remap = np.cumsum(used) - 1
+    src_rows = np.flatnonzero(used)
+    table = np.zeros(src_rows.size, BLOCK_DTYPE)
+    table["lo"], table["hi"] = lo[src_rows], hi[src_rows]
+    src = order[src_rows]
     table["kind"] = cand["kind"][src]
     table["weight"] = np.minimum(cand["weight"][src], np.iinfo(np.int32).max)
-    offsets = np.zeros(n_tiles + 1, np.int32)
-    offsets[1:] = np.cumsum(np.bincount(tile, minlength=n_tiles))
-    return TileLists(offsets, entries.astype(np.int32), table, tiles_x, tiles_y, k, skipped)
+    return TileLists(offsets, remap[entries].astype(np.int32), table, tiles_x, tiles_y, k, skipped)
