@@ -136,3 +136,11 @@ def test_exit_status_of_the_real_command(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tilecast", "info", str(tmp_path / "missing.json")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "missing.json" in proc.stderr
+
+
+def test_image_too_large_for_memory(vol_json, tmp_path, capsys, monkeypatch):
+    import tilecast.render as render
+    monkeypatch.setattr(render, "available_memory_bytes", lambda: 64 << 20)   # a 64 MiB machine
+    code, cap = run(["render", vol_json, "-o", tmp_path / "o.png", "--no-cache", "--size", "2048"], capsys)
+    assert code == 2 and "2048x2048" in cap.err and "GiB" in cap.err
+    assert not (tmp_path / "o.png").exists()

@@ -18,7 +18,25 @@ from .transfer import TransferFunction
 
 FINE = 8                                   # fine (task) tile side in pixels = one work-group
 _C_TYPES = {"uint8": "uchar", "uint16": "ushort", "int16": "short", "float32": "float"}
-_MAX_IMAGE_BYTES = 8 << 30
+
+
+def available_memory_bytes():
+    """MemAvailable from /proc/meminfo (what can be had without swapping); None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def frame_memory_bytes(width, height, k):
+    """Host + device bytes a frame needs at least: the float RGBA image twice (device buffer and
+    host copy), the tile list offsets, and list entries at an eighth of the worst case k per tile."""
+    tiles = -(-width // 2) * -(-height // 2)
+    return width * height * 32 + tiles * 4 + tiles * max(k, 1) * 4 // 8
 
 
 class Frame:
@@ -84,9 +102,10 @@ class Renderer:
         if not isinstance(camera, Camera):
             raise TilecastError(f"render needs a Camera, got {type(camera).__name__}")
         w, h = camera.width, camera.height
-        if w * h * 16 > _MAX_IMAGE_BYTES:
-            raise RenderOptionError(f"image {w}x{h} needs {w * h * 16 / 2**30:.1f} GiB; the limit is "
-                                    f"{_MAX_IMAGE_BYTES / 2**30:.0f} GiB")
+        need, avail = frame_memory_bytes(w, h, self.k), available_memory_bytes()
+        if avail is not None and need > avail:
+            raise RenderOptionError(f"image {w}x{h} at k={self.k} needs about {need / 2**30:.1f} GiB but only "
+                                    f"{avail / 2**30:.1f} GiB of memory is available; render a smaller image")
         t_start = time.perf_counter()
         cls, tf_bufs = self.classification(tf)
         t_phase1 = time.perf_counter()
