@@ -202,8 +202,8 @@ def _centres(n):
 
 
 def _colour_ramp(x):
-    """(n, 3) colours drifting slowly with x in [0, 1] (each channel changes by < 0.25 overall)."""
-    return np.stack([0.65 + 0.22 * x, 0.45 + 0.2 * np.sin(math.pi * x), 0.55 - 0.22 * x], axis=-1)
+    """(n, 3) colours drifting slowly with x in [0, 1] (no channel changes by more than 0.16 overall, < 7e-4 a bin at 256 bins)."""
+    return np.stack([0.60 + 0.16 * x, 0.40 + 0.05 * np.sin(math.pi * x), 0.58 - 0.16 * x], axis=-1)
 
 
 def _tf(vol, table, name):
@@ -213,10 +213,10 @@ def _tf(vol, table, name):
 
 
 def tf_1d(vol, nd=256):
-    """Piecewise-linear opacity ramp over density (0 below 10% of the range, 0.2 at 70%, 0.26 at
+    """Piecewise-linear opacity ramp over density (0 below 10% of the range, 0.15 at 75%, 0.2 at
     the top), colour drifting with density; Ng = 1 (no gradient dependence)."""
     x = _centres(nd)
-    alpha = np.interp(x, [0.0, 0.1, 0.7, 1.0], [0.0, 0.0, 0.2, 0.26])
+    alpha = np.interp(x, [0.0, 0.1, 0.75, 1.0], [0.0, 0.0, 0.15, 0.2])
     table = np.empty((nd, 1, 4))
     table[:, 0, :3] = _colour_ramp(x)
     table[:, 0, 3] = alpha
@@ -224,17 +224,17 @@ def tf_1d(vol, nd=256):
 
 
 def tf_gradient_band(vol, nd=256, ng=64):
-    """2-D: opacity only where |grad| lies in a band (2%..72% of the max: a tent peaking at 37%),
+    """2-D: opacity only where |grad| lies in a band (2%..78% of the max: a tent peaking at 40%),
     times a gentle ramp over density; smooth along both axes (a tent has the smallest largest
     bin-to-bin step of all bumps of its height and support)."""
     x = _centres(nd)
     g = _centres(ng)
-    band = np.interp(g, [0.0, 0.02, 0.37, 0.72, 1.0], [0.0, 0.0, 1.0, 0.0, 0.0])
+    band = np.interp(g, [0.0, 0.02, 0.40, 0.78, 1.0], [0.0, 0.0, 1.0, 0.0, 0.0])
     dens = np.interp(x, [0.0, 1.0], [0.4, 1.0])
     table = np.empty((nd, ng, 4))
     table[..., :3] = _colour_ramp(x)[:, None, :]
     table[..., 1] += 0.15 * g[None, :]
-    table[..., 3] = 0.035 * dens[:, None] * band[None, :]
+    table[..., 3] = 0.022 * dens[:, None] * band[None, :]
     return _tf(vol, table, "tf_gradient_band")
 
 
@@ -300,8 +300,31 @@ def camera(vol, view, width=48, height=48):
 
 # --------------------------------------------------------------------------- reference images
 
-def reference_image(vol, tf, cam, step=0.5, ert=0.99):
-    """tests/reference.py's float64 image (H, W, 4) for the same volume, TF and camera."""
-    return reference.reference_render(vol.data, vol.spacing, tf.table, tf.density_range,
-                                      tf.gradient_range, cam.eye, cam.target, cam.up, cam.fov,
-                                      cam.width, cam.height, step=step, ert=ert)
+def reference_image(vol, tf, cam, step=0.5, ert=0.99, box_tol=None):
+    """tests/reference.py's float64 image (H, W, 4) for the same volume, TF and camera.
+
+    box_tol: if given, replaces reference.BOX_TOL_REL for this render (relative to the box extent
+    per axis; negative shrinks the box). With +-FACE_TOL it gives the two readings of a sample that
+    lies on a box face up to float32 rounding: included, or not."""
+    saved = reference.BOX_TOL_REL
+    try:
+        if box_tol is not None:
+            reference.BOX_TOL_REL = float(box_tol)
+        return reference.reference_render(vol.data, vol.spacing, tf.table, tf.density_range,
+                                          tf.gradient_range, cam.eye, cam.target, cam.up, cam.fov,
+                                          cam.width, cam.height, step=step, ert=ert)
+    finally:
+        reference.BOX_TOL_REL = saved
+
+
+# A sample closer than this (relative to the box extent) to a box face is inside or outside by
+# float32 rounding alone: the kernel computes the ray's box interval in float32 with the eye up to a
+# few box diagonals away, i.e. with absolute errors of ~1e-7 x (distance) in world units.
+FACE_TOL = 1e-5
+
+
+def reference_face_readings(vol, tf, cam, step=0.5, ert=0.99):
+    """The reference image with the box grown and shrunk by FACE_TOL: where a ray's first or last
+    sample lies on a face up to float32 rounding, the kernel may match either of these instead."""
+    return [reference_image(vol, tf, cam, step, ert, box_tol=+FACE_TOL),
+            reference_image(vol, tf, cam, step, ert, box_tol=-FACE_TOL)]

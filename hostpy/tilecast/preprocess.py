@@ -145,28 +145,37 @@ class VolumeIndex:
 
     @classmethod
     def load(cls, path, key):
-        """The cached index at path if it is complete and was built for `key`; None otherwise."""
+        """The cached index at path if it is complete, consistent and was built for `key`; None otherwise
+        (any damage to the file counts as a stale cache, never as an error)."""
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(bytes(z["meta"]).decode())
-                if meta.get("key") != key:
+                if not isinstance(meta, dict) or meta.get("key") != key or not all(f in meta for f in cls._META):
                     return None
                 arrays = {name: z[name] for name in cls._ARRAYS}
                 nb = sum(1 for f in z.files if f.startswith("bono_"))
                 no = sum(1 for f in z.files if f.startswith("octree_"))
                 arrays["bono_levels"] = [z[f"bono_{i}"] for i in range(nb)]
                 arrays["octree"] = [z[f"octree_{j}"] for j in range(no)]
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, UnicodeDecodeError):
+            meta = {f: meta[f] for f in cls._META}
+            meta["shape"] = tuple(int(v) for v in meta["shape"])
+            meta["spacing"] = tuple(float(v) for v in meta["spacing"])
+            meta["dtype"] = np.dtype(meta["dtype"])
+            idx = cls(**arrays, **meta)
+            nbricks = idx.brick_subcube.shape[0]
+            side = idx.subcube + 1
+            consistent = (idx.brick_density.shape == (nbricks, side, side, side)
+                          and idx.brick_gradient.shape == idx.brick_density.shape
+                          and idx.brick_density.dtype == idx.dtype
+                          and idx.brick_of.shape == tuple(-(-(n - 1) // idx.subcube) for n in idx.shape)
+                          and idx.brick_of.max(initial=-1) < nbricks
+                          and len(idx.octree) == int(np.log2(idx.subcube)) and len(idx.bono_levels) >= 1
+                          and all(o.shape == (nbricks, 8 ** j, MINMAX) for j, o in enumerate(idx.octree))
+                          and idx.bono_levels[-1].shape[:3] == idx.brick_of.shape
+                          and idx.bono_levels[0].shape[:3] == (1, 1, 1))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile, EOFError,
+                UnicodeDecodeError):
             return None
-        meta.pop("key")
-        meta["shape"] = tuple(meta["shape"])
-        meta["spacing"] = tuple(meta["spacing"])
-        meta["dtype"] = np.dtype(meta["dtype"])
-        idx = cls(**arrays, **meta)
-        nbricks = idx.brick_subcube.shape[0]
-        consistent = (idx.brick_density.shape[0] == nbricks and idx.brick_gradient.shape == idx.brick_density.shape
-                      and idx.brick_of.max(initial=-1) < nbricks and len(idx.octree) >= 2
-                      and idx.bono_levels[-1].shape[:3] == idx.brick_of.shape)
         return idx if consistent else None
 
 

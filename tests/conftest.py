@@ -1,0 +1,155 @@
+"""Shared test fixtures: tests/ on sys.path (for `reference` and `scenes`), one Renderer per volume
+per session, and image comparison that leaves PNGs behind on failure.
+
+PYOPENCL_TEST, pyopencl's own convention for choosing the test device, is honoured: when set, its
+value goes to tc.Renderer(device=...) (a platform/device name substring or 'P:D').
+"""
+from __future__ import annotations
+
+import os
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TESTS_DIR = Path(__file__).resolve().parent
+if str(TESTS_DIR) not in sys.path:
+    sys.path.insert(0, str(TESTS_DIR))
+
+FAILURES_DIR = TESTS_DIR / "failures"
+
+
+def device_spec():
+    """The OpenCL device spec the tests render on (None: tilecast's default choice)."""
+    return os.environ.get("PYOPENCL_TEST") or None
+
+
+@pytest.fixture(scope="session")
+def renderer_for():
+    """renderer_for(volume_name) -> tc.Renderer, built (index + kernel) once per session and volume.
+
+    The renderer is shared: a test sets r.k and r.ert itself before each render. A real volume whose
+    data is missing skips the test."""
+    import scenes
+    import tilecast as tc
+
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            vol = scenes.volume(name)
+            if vol is None:
+                cache[name] = None
+            else:
+                cache[name] = tc.Renderer(vol, k=70, ert=0.99, step=0.5, cache=False, device=device_spec())
+        r = cache[name]
+        if r is None:
+            pytest.skip(f"volume {name!r} not available (no data under {scenes.DATA_DIR})")
+        return r
+
+    return get
+
+
+# --------------------------------------------------------------------------- image comparison
+
+def _to_png_rgb(img):
+    """(H, W, >=3) premultiplied-over-black float image -> uint8 RGB, enlarged 4x (nearest)."""
+    rgb = np.clip(np.asarray(img, np.float64)[..., :3], 0.0, 1.0)
+    out = (rgb * 255.0 + 0.5).astype(np.uint8)
+    return np.repeat(np.repeat(out, 4, axis=0), 4, axis=1)
+
+
+def _safe_name(name):
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", str(name)).strip("_") or "image"
+
+
+def save_failure_images(result, reference, name):
+    """tests/failures/<name>_{ref,result,diff}.png; diff = max over channels of |result - ref|,
+    scaled so that the largest difference is white. Returns the folder (None if PIL is missing)."""
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - pillow is a dependency of tilecast
+        return None
+    FAILURES_DIR.mkdir(parents=True, exist_ok=True)
+    base = _safe_name(name)
+    res = np.asarray(result, np.float64)
+    ref = np.asarray(reference, np.float64)
+    diff = np.abs(res - ref).max(axis=-1)
+    top = diff.max()
+    grey = (diff / top * 255.0 + 0.5).astype(np.uint8) if top > 0 else np.zeros(diff.shape, np.uint8)
+    grey = np.repeat(np.repeat(grey, 4, axis=0), 4, axis=1)
+    Image.fromarray(_to_png_rgb(ref), "RGB").save(FAILURES_DIR / f"{base}_ref.png")
+    Image.fromarray(_to_png_rgb(res), "RGB").save(FAILURES_DIR / f"{base}_result.png")
+    Image.fromarray(grey, "L").save(FAILURES_DIR / f"{base}_diff.png")
+    return FAILURES_DIR
+
+
+def image_error(result, reference, alternatives=()):
+    """Per-pixel error (H, W): max over channels of |result - reference|, or, where that is smaller,
+    of |result - alt| for an alternative reference image (another acceptable reading)."""
+    res = np.asarray(result, np.float64)
+    err = np.abs(res - np.asarray(reference, np.float64)).max(axis=-1)
+    for alt in alternatives:
+        err = np.minimum(err, np.abs(res - np.asarray(alt, np.float64)).max(axis=-1))
+    return err
+
+
+def assert_images_close(result, reference, tol, name, alternatives=()):
+    """Fail unless every channel of every pixel of `result` lies within `tol` (absolute) of
+    `reference` (or, pixel by pixel, of one of `alternatives`). On failure, writes the reference,
+    result and |difference| PNGs to tests/failures/ and reports the largest error, where it is and
+    how many pixels exceed tol."""
+    res = np.asarray(result, np.float64)
+    ref = np.asarray(reference, np.float64)
+    assert res.shape == ref.shape, f"{name}: image shape {res.shape} != reference shape {ref.shape}"
+    if not np.isfinite(res).all():
+        bad = np.argwhere(~np.isfinite(res))[0]
+        save_failure_images(np.nan_to_num(res), ref, name)
+        pytest.fail(f"{name}: result has non-finite values (first at row, col, channel = {tuple(bad)})")
+    err = image_error(res, ref, alternatives)
+    worst = float(err.max()) if err.size else 0.0
+    if worst <= tol:
+        return worst
+    row, col = np.unravel_index(int(np.argmax(err)), err.shape)
+    n_over = int((err > tol).sum())
+    folder = save_failure_images(res, ref, name)
+    where = f"; images in {folder}" if folder else ""
+    pytest.fail(
+        f"{name}: max abs error {worst:.3g} > tol {tol:g} at pixel (row {row}, col {col}): "
+        f"result {np.round(res[row, col], 5).tolist()} vs reference {np.round(ref[row, col], 5).tolist()}; "
+        f"{n_over} of {err.size} pixels over tolerance{where}")
+
+
+# --------------------------------------------------------------------------- error summary
+
+_ERRORS = {}
+
+
+def record_error(kind, value, case):
+    """Remember the largest error seen per tolerance class; printed in the terminal summary."""
+    best = _ERRORS.get(kind)
+    if best is None or value > best[0]:
+        _ERRORS[kind] = (float(value), case)
+
+
+_COUNTS = {}
+
+
+def record_count(kind, case):
+    """Count (and remember a few of) the cases of some kind; printed in the terminal summary."""
+    _COUNTS.setdefault(kind, []).append(case)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not (_ERRORS or _COUNTS):
+        return
+    terminalreporter.section("image error summary (largest max-abs error per tolerance class)")
+    for kind in sorted(_ERRORS):
+        value, case = _ERRORS[kind]
+        terminalreporter.write_line(f"{kind}: {value:.3g}  ({case})")
+    for kind in sorted(_COUNTS):
+        cases = _COUNTS[kind]
+        more = f", ..." if len(cases) > 4 else ""
+        terminalreporter.write_line(f"{kind}: {len(cases)} ({', '.join(cases[:4])}{more})")
