@@ -28,9 +28,17 @@ def make_data(kind="uint8", seed=7):
         bg = -100
         d = rng.integers(-3000, 3000, SHAPE).astype(np.int16)
         d[d == bg] = bg + 1
-    else:  # float32, background 0.25 not the minimum
+    elif kind == "float32":  # background 0.25, not the minimum
         bg = 0.25
         d = rng.normal(0.0, 2.0, SHAPE).astype(np.float32)
+    elif kind == "constant":  # nothing but background: no bricks at all
+        return np.zeros((6, 7, 5), np.uint8), 0
+    elif kind == "tiny":      # a single subcube: 2 x 3 x 2 vertices
+        return rng.integers(0, 4, (2, 3, 2)).astype(np.uint8), 0
+    elif kind == "multiple":  # n - 1 a multiple of 4 and 8 on two axes, thin third axis
+        d = rng.integers(0, 3, (9, 17, 2)).astype(np.uint16) * 1000
+        d[:9, :9] = 0
+        return d, 0
     d[:11, :13, :10] = bg                # >= one whole subcube + 1 vertex margin: background subcubes
     d[14:19, 0:9, 12:17] = bg            # background reaching the volume border
     d[9:18, 15:23, 0:5] = d.flat[5] if kind != "uint8" else 77  # constant, not background
@@ -93,30 +101,30 @@ def minmax(dens, grad, z, y, x):
     return np.array([d.min(), d.max(), g.min(), g.max()], np.float32)
 
 
-@pytest.fixture(scope="module", params=["uint8", "int16", "float32"])
+@pytest.fixture(scope="module", params=["uint8", "int16", "float32", "constant", "tiny", "multiple"])
 def volume(request):
     data, bg = make_data(request.param)
     vol = tc.Volume(data, SPACING, background=bg)
-    return vol, data, bg
+    return vol, data, bg, request.param in ("uint8", "int16", "float32")
 
 
 @pytest.fixture(scope="module", params=[4, 8])
 def built(request, volume):
-    vol, data, bg = volume
+    vol, data, bg, main = volume
     B = request.param
     idx = build_index(vol, subcube=B, cache=False)
     grad = brute_gradient(data, SPACING)
-    return idx, vol, data, bg, grad, B
+    return idx, vol, data, bg, grad, B, main   # main: one of the volumes built to exercise every case
 
 
 def test_gradient_matches_independent_differences(built):
-    idx, vol, data, bg, grad, B = built
+    idx, vol, data, bg, grad, B, main = built
     g64 = brute_gradient64(data, SPACING)
     np.testing.assert_allclose(grad, g64, rtol=1e-5, atol=1e-3)
 
 
 def test_grid_and_bricks(built):
-    idx, vol, data, bg, grad, B = built
+    idx, vol, data, bg, grad, B, main = built
     nz, ny, nx = data.shape
     G = tuple(-(-(n - 1) // B) for n in data.shape)
     assert idx.grid == G
@@ -155,13 +163,14 @@ def test_grid_and_bricks(built):
                 assert idx.brick_subcube[b] == lin
                 assert np.array_equal(idx.brick_density[b], wd), (sz, sy, sx)
                 assert np.array_equal(idx.brick_gradient[b], wg), (sz, sy, sx)
-    assert n_background > 0                      # the cases are exercised
-    if B == 4:
-        assert n_windows_all_bg_with_gradient > 0
+    if main:                                  # the cases are exercised
+        assert n_background > 0
+        if B == 4:
+            assert n_windows_all_bg_with_gradient > 0
 
 
 def test_subcube_octrees(built):
-    idx, vol, data, bg, grad, B = built
+    idx, vol, data, bg, grad, B, main = built
     nz, ny, nx = data.shape
     G = idx.grid
     levels = int(np.log2(B))                     # depth 0 (whole subcube) .. leaves of 2 cells
@@ -185,7 +194,7 @@ def test_subcube_octrees(built):
 
 
 def test_bono_tree(built):
-    idx, vol, data, bg, grad, B = built
+    idx, vol, data, bg, grad, B, main = built
     nz, ny, nx = data.shape
     G = idx.grid
     depth = int(np.ceil(np.log2(max(G)))) if max(G) > 1 else 0
@@ -208,22 +217,25 @@ def test_bono_tree(built):
     # background subcubes enter the tree as (bg, bg, 0, 0)
     leaf = idx.bono_levels[-1]
     bgmask = idx.brick_of < 0
-    assert bgmask.any()
+    assert bgmask.any() or not main
     assert np.array_equal(leaf[bgmask], np.broadcast_to(np.float32([bg, bg, 0, 0]), (bgmask.sum(), 4)))
     # and non-background subcubes agree with their octree root
     assert np.array_equal(leaf.reshape(-1, 4)[idx.brick_subcube], idx.octree[0][:, 0])
 
 
 def test_histogram(built):
-    idx, vol, data, bg, grad, B = built
+    idx, vol, data, bg, grad, B, main = built
     assert idx.histogram.shape == HIST_BINS
     assert (idx.histogram >= 0).all()
     assert int(idx.histogram.sum()) == data.size
     assert idx.gradient_max == pytest.approx(float(grad.max()), rel=0, abs=0)
     vmin, vmax = float(data.min()), float(data.max())
-    assert idx.hist_density_range == (vmin, vmax)
-    assert idx.hist_gradient_range == (0.0, float(grad.max()))
-    if data.dtype == np.uint8:  # integer values never sit on a bin edge except the ends
+    if vmax > vmin:
+        assert idx.hist_density_range == (vmin, vmax)
+    else:                                        # a constant volume gets a unit-wide range around it
+        assert idx.hist_density_range == (vmin - 0.5, vmax + 0.5)
+    assert idx.hist_gradient_range == (0.0, float(grad.max()) if grad.max() > 0 else 1.0)
+    if data.dtype == np.uint8 and vmax > vmin:  # integer values never sit on a bin edge except the ends
         bins = np.minimum(np.floor((data.astype(np.float64) - vmin) / (vmax - vmin) * HIST_BINS[0]),
                           HIST_BINS[0] - 1).astype(int)
         assert np.array_equal(idx.histogram.sum(axis=1), np.bincount(bins.ravel(), minlength=HIST_BINS[0]))
@@ -367,17 +379,7 @@ def test_cache_corrupted_meta_is_rebuilt(tmp_path, cache_volume, how):
     assert build_index(vol, subcube=4, cache=True, cache_dir=tmp_path).from_cache is True
 
 
-_LOAD_BUG = ("product bug: VolumeIndex.load only guards the np.load/json parsing; meta that is valid "
-             "JSON but not a dict (AttributeError on meta.get), or has the right key but lacks a field "
-             "(KeyError on meta['shape'] outside the try; a missing 'subcube' is even returned as a "
-             "cached index without that attribute) escapes instead of counting as a corrupt cache")
-
-
-@pytest.mark.parametrize("how", [
-    pytest.param("not_an_object", marks=pytest.mark.xfail(strict=True, reason=_LOAD_BUG)),
-    pytest.param("field_missing", marks=pytest.mark.xfail(strict=True, reason=_LOAD_BUG)),
-    pytest.param("subcube_missing", marks=pytest.mark.xfail(strict=True, reason=_LOAD_BUG)),
-])
+@pytest.mark.parametrize("how", ["not_an_object", "field_missing", "subcube_missing"])
 def test_cache_structurally_bad_meta_is_rebuilt(tmp_path, cache_volume, how):
     """Meta that parses as JSON but is not what save() writes (a list; the right key but a field
     gone) must count as a corrupt cache too, not crash build_index."""

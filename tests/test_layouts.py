@@ -1,0 +1,104 @@
+"""Host/kernel struct twins: kernels/layout_probe.cl reports sizeof and every field offset of the C
+structs in kernels/layout.h as the OpenCL compiler lays them out; they must equal the numpy dtypes
+of hostpy/tilecast/layouts.py."""
+import re
+
+import numpy as np
+import pytest
+
+from tilecast import clrt
+from tilecast.layouts import BLOCK_DTYPE, COUNTER_FIELDS, FRAME_DTYPE
+
+DTYPES = {"Block": BLOCK_DTYPE, "FrameParams": FRAME_DTYPE}
+
+
+def probe_plan():
+    """What the probe writes, in order, read from its source: ('sizeof', T) or ('offset', T, field)."""
+    src = (clrt.kernel_dir() / "layout_probe.cl").read_text()
+    body = src[src.index("__kernel"):]
+    plan = []
+    for m in re.finditer(r"out\[i\+\+\]\s*=\s*(?:\(int\)sizeof\((\w+)\)|OFF\((\w+),\s*(\w+)\))", body):
+        plan.append(("sizeof", m.group(1)) if m.group(1) else ("offset", m.group(2), m.group(3)))
+    return plan
+
+
+C_TYPES = {"int": np.dtype(np.int32), "float": np.dtype(np.float32), "uint": np.dtype(np.uint32),
+           "short": np.dtype(np.int16), "ushort": np.dtype(np.uint16), "char": np.dtype(np.int8),
+           "uchar": np.dtype(np.uint8), "long": np.dtype(np.int64), "ulong": np.dtype(np.uint64),
+           "double": np.dtype(np.float64)}
+
+
+def header_fields(struct):
+    """(C type, name, array shape) of each field of a typedef'd struct in layout.h, in order."""
+    src = (clrt.kernel_dir() / "layout.h").read_text()
+    m = re.search(r"typedef struct \{([^{}]*)\}\s*" + struct + r"\s*;", src)
+    assert m, struct
+    body = re.sub(r"//[^\n]*", "", m.group(1))
+    out = []
+    for f in re.finditer(r"\b(\w+)\s+(\w+)\s*(?:\[\s*(\d+)\s*\])?\s*;", body):
+        out.append((f.group(1), f.group(2), (int(f.group(3)),) if f.group(3) else ()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def probed():
+    try:
+        rt = clrt.Runtime()
+    except Exception as e:  # pragma: no cover - the project ships PoCL
+        pytest.skip(f"no OpenCL device: {e}")
+    plan = probe_plan()
+    n_extra = 16
+    out = np.full(len(plan) + n_extra, -7, np.int32)
+    buf = clrt.cl.Buffer(rt.ctx, clrt.mf.READ_WRITE | clrt.mf.COPY_HOST_PTR, hostbuf=out)
+    kern = rt.kernel("layout_probe.cl", "layout_probe", {})
+    kern(rt.queue, (1,), None, buf)
+    rt.read(buf, out)
+    rt.finish()
+    assert (out[len(plan):] == -7).all(), "probe wrote more values than its source lists"
+    return plan, out[:len(plan)]
+
+
+def test_probe_covers_every_field():
+    plan = probe_plan()
+    for struct, dt in DTYPES.items():
+        probed_fields = [p[2] for p in plan if p[0] == "offset" and p[1] == struct]
+        assert ("sizeof", struct) in plan
+        assert probed_fields == list(dt.names), (struct, probed_fields, dt.names)
+        fields = header_fields(struct)
+        assert [f[1] for f in fields] == list(dt.names), struct
+        for ctype, name, shape in fields:               # same scalar type and array length
+            sub = dt.fields[name][0]
+            assert C_TYPES[ctype] == sub.base and shape == sub.shape, (struct, name, ctype, shape, sub)
+
+
+@pytest.mark.parametrize("struct", list(DTYPES))
+def test_sizes_and_offsets_match(probed, struct):
+    plan, values = probed
+    dt = DTYPES[struct]
+    seen = 0
+    for item, v in zip(plan, values):
+        if item[1] != struct:
+            continue
+        seen += 1
+        if item[0] == "sizeof":
+            assert v == dt.itemsize, (struct, int(v), dt.itemsize)
+        else:
+            assert v == dt.fields[item[2]][1], (struct, item[2], int(v), dt.fields[item[2]][1])
+    assert seen == len(dt.names) + 1
+
+
+def test_field_types_are_4_byte_scalars():
+    """The C twins use only int and float (and arrays of them): numpy must agree on kinds."""
+    for dt in DTYPES.values():
+        for name in dt.names:
+            base = dt.fields[name][0].base
+            assert base in (np.dtype(np.int32), np.dtype(np.float32)), (name, base)
+    assert FRAME_DTYPE.fields["eye"][0].base == np.float32
+    assert BLOCK_DTYPE.fields["lo"][0].shape == (3,)
+
+
+def test_counter_count_matches_header():
+    src = (clrt.kernel_dir() / "layout.h").read_text()
+    m = re.search(r"#define\s+N_COUNTERS\s+(\d+)", src)
+    assert m
+    assert int(m.group(1)) == len(COUNTER_FIELDS) + 1      # + the per-group task count
