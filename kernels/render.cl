@@ -8,20 +8,6 @@
 
 #define GROUP_SIZE (FINE * FINE)
 
-// ceil/floor of x, clamped to [lo, hi] first so the int conversion is always defined.
-inline int ceil_clamped(float x, int lo, int hi)
-{
-    x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
-    int i = (int)x;
-    return i + ((float)i < x ? 1 : 0);
-}
-inline int floor_clamped(float x, int lo, int hi)
-{
-    x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
-    int i = (int)x;
-    return i - ((float)i > x ? 1 : 0);
-}
-
 inline float safe_inverse(float d) { return 1.0f / (d < 0.0f ? (d > -1e-20f ? -1e-20f : d) : (d < 1e-20f ? 1e-20f : d)); }
 
 __kernel __attribute__((reqd_work_group_size(GROUP_SIZE, 1, 1)))
@@ -82,13 +68,17 @@ void render(__constant FrameParams* fp,
             float dx = wx * inv_len * fp->inv_spacing[0];
             float dy = wy * inv_len * fp->inv_spacing[1];
             float dz = wz * inv_len * fp->inv_spacing[2];
-            float ix = safe_inverse(dx), iy = safe_inverse(dy), iz = safe_inverse(dz);
+            Ray r;
+            r.ox = ox; r.oy = oy; r.oz = oz;
+            r.dx = dx; r.dy = dy; r.dz = dz;
+            r.ix = safe_inverse(dx); r.iy = safe_inverse(dy); r.iz = safe_inverse(dz);
+            r.cr = 0.0f; r.cg = 0.0f; r.cb = 0.0f; r.ca = 0.0f;
+            r.comp = 0; r.trav = 0;
 
-            float cr = 0.0f, cg = 0.0f, cb = 0.0f, ca = 0.0f;
             // Volume box [0, size-1] by slabs.
-            float a0 = (0.0f - ox) * ix, a1 = (mx - ox) * ix;
-            float b0 = (0.0f - oy) * iy, b1 = (my - oy) * iy;
-            float c0 = (0.0f - oz) * iz, c1 = (mz - oz) * iz;
+            float a0 = (0.0f - ox) * r.ix, a1 = (mx - ox) * r.ix;
+            float b0 = (0.0f - oy) * r.iy, b1 = (my - oy) * r.iy;
+            float c0 = (0.0f - oz) * r.iz, c1 = (mz - oz) * r.iz;
             float t0 = a0 < a1 ? a0 : a1, t1 = a0 < a1 ? a1 : a0;
             float s0 = b0 < b1 ? b0 : b1, s1 = b0 < b1 ? b1 : b0;
             t0 = t0 > s0 ? t0 : s0;
@@ -98,9 +88,8 @@ void render(__constant FrameParams* fp,
             t0 = t0 > s0 ? t0 : s0;
             t1 = t1 < s1 ? t1 : s1;
             t0 = t0 > 0.0f ? t0 : 0.0f;
-            const int LIMIT = 1 << 30;
-            int i_next = ceil_clamped(t0 * inv_delta, 0, LIMIT);
-            int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta, -1, LIMIT) : -1;
+            int i_next = ceil_clamped(t0 * inv_delta, 0, SAMPLE_LIMIT);
+            int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta, -1, SAMPLE_LIMIT) : -1;
             int done = i_next > i_last;
 
             // Within k: the tile's list, front to back.
@@ -108,74 +97,45 @@ void render(__constant FrameParams* fp,
             const int e0 = tile_offsets[tile], e1 = tile_offsets[tile + 1];
             for (int e = e0; e < e1 && !done; ++e) {
                 __global const Block* b = blocks + tile_blocks[e];
-                float p0 = ((float)b->lo[0] - ox) * ix, p1 = ((float)b->hi[0] - ox) * ix;
-                float q0 = ((float)b->lo[1] - oy) * iy, q1 = ((float)b->hi[1] - oy) * iy;
-                float r0 = ((float)b->lo[2] - oz) * iz, r1 = ((float)b->hi[2] - oz) * iz;
+                float p0 = ((float)b->lo[0] - ox) * r.ix, p1 = ((float)b->hi[0] - ox) * r.ix;
+                float q0 = ((float)b->lo[1] - oy) * r.iy, q1 = ((float)b->hi[1] - oy) * r.iy;
+                float u0 = ((float)b->lo[2] - oz) * r.iz, u1 = ((float)b->hi[2] - oz) * r.iz;
                 float tb0 = p0 < p1 ? p0 : p1, tb1 = p0 < p1 ? p1 : p0;
                 float w0 = q0 < q1 ? q0 : q1, w1 = q0 < q1 ? q1 : q0;
                 tb0 = tb0 > w0 ? tb0 : w0;
                 tb1 = tb1 < w1 ? tb1 : w1;
-                w0 = r0 < r1 ? r0 : r1;
-                w1 = r0 < r1 ? r1 : r0;
+                w0 = u0 < u1 ? u0 : u1;
+                w1 = u0 < u1 ? u1 : u0;
                 tb0 = tb0 > w0 ? tb0 : w0;
                 tb1 = tb1 < w1 ? tb1 : w1;
-                int ia = ceil_clamped(tb0 * inv_delta, i_next, LIMIT);
+                int ia = ceil_clamped(tb0 * inv_delta, i_next, SAMPLE_LIMIT);
                 int ib = floor_clamped(tb1 * inv_delta, -1, i_last);
                 if (tb1 < tb0 || ia > ib) {
-                    trav_k++;
+                    r.trav++;
                     continue;
                 }
-                for (int i = ia; i <= ib; ++i) {
-                    float t = (float)i * delta;
-                    Location L = locate(ox + t * dx, oy + t * dy, oz + t * dz, fp);
-                    if ((subcube_mask[L.sub] >> L.leaf) & 1UL) {
-                        composite(L, fp, brick_density, brick_gradient, brick_of, table, &cr, &cg, &cb, &ca);
-                        comp_k++;
-                        if (ca >= ert) {
-                            done = 1;
-                            break;
-                        }
-                    } else {
-                        trav_k++;
-                    }
-                }
+                if (b->kind == BLOCK_SUBCUBE)
+                    done = march_subcube(&r, b->lo[0] >> LOG2_SUBCUBE, b->lo[1] >> LOG2_SUBCUBE,
+                                         b->lo[2] >> LOG2_SUBCUBE, ia, ib, delta, ert, fp, brick_density,
+                                         brick_gradient, brick_of, subcube_mask, table);
+                else  // a diffuse node, traversed as a grid of subcubes
+                    done = walk_subcubes(&r, ia, ib, delta, inv_delta, ert, fp, brick_density, brick_gradient,
+                                         brick_of, subcube_mask, table);
                 i_next = ib + 1;
             }
+            comp_k += r.comp;
+            trav_k += r.trav;
+            r.comp = 0;
+            r.trav = 0;
 
             // Beyond k: only a full list can have missed blocks, all of them behind its last one.
-            if (!done && e1 - e0 >= fp->k) {
-                int i = i_next;
-                while (i <= i_last) {
-                    float t = (float)i * delta;
-                    Location L = locate(ox + t * dx, oy + t * dy, oz + t * dz, fp);
-                    ulong m = subcube_mask[L.sub];
-                    if (m == 0UL) {
-                        // Leap to the first sample past this subcube's box.
-                        float hx = (float)((ix > 0.0f ? L.sx + 1 : L.sx) * SUBCUBE);
-                        float hy = (float)((iy > 0.0f ? L.sy + 1 : L.sy) * SUBCUBE);
-                        float hz = (float)((iz > 0.0f ? L.sz + 1 : L.sz) * SUBCUBE);
-                        hx = hx > mx ? mx : hx;
-                        hy = hy > my ? my : hy;
-                        hz = hz > mz ? mz : hz;
-                        float tx = (hx - ox) * ix, ty = (hy - oy) * iy, tz = (hz - oz) * iz;
-                        float te = tx < ty ? tx : ty;
-                        te = te < tz ? te : tz;
-                        int ni = ceil_clamped(te * inv_delta, i + 1, LIMIT);
-                        i = ni;
-                        trav_b++;
-                        continue;
-                    }
-                    if ((m >> L.leaf) & 1UL) {
-                        composite(L, fp, brick_density, brick_gradient, brick_of, table, &cr, &cg, &cb, &ca);
-                        comp_b++;
-                        if (ca >= ert)
-                            break;
-                    } else {
-                        trav_b++;
-                    }
-                    ++i;
-                }
+            if (!done && e1 - e0 >= fp->k && i_next <= i_last) {
+                walk_subcubes(&r, i_next, i_last, delta, inv_delta, ert, fp, brick_density, brick_gradient,
+                              brick_of, subcube_mask, table);
+                comp_b += r.comp;
+                trav_b += r.trav;
             }
+            float cr = r.cr, cg = r.cg, cb = r.cb, ca = r.ca;
             __global float* out = image + ((size_t)py * fp->width + px) * 4;
             out[0] = cr;
             out[1] = cg;

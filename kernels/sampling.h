@@ -1,46 +1,36 @@
 #pragma once
-// Provides: locating a point in the bricked subcube grid, the per-sample leaf-mask test, trilinear
-// density/gradient from a brick, and front-to-back compositing through the classified TF table.
-// Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those builtins are not inlined.
+// Provides: marching a ray's samples through one subcube (leaf-mask test, trilinear density and
+// gradient from the subcube's brick, TF look-up, compositing) and a grid walk over subcubes that
+// leaps transparent ones. Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those
+// builtins are not inlined.
 #include "layout.h"
 
 #define BRICK_SIDE (SUBCUBE + 1)
 #define BRICK_VERTS (BRICK_SIDE * BRICK_SIDE * BRICK_SIDE)
 #define HALF_SUBCUBE (SUBCUBE / 2)
+#define SAMPLE_LIMIT (1 << 30)
+
+// ceil/floor of x, clamped to [lo, hi] first so the int conversion is always defined.
+inline int ceil_clamped(float x, int lo, int hi)
+{
+    x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
+    int i = (int)x;
+    return i + ((float)i < x ? 1 : 0);
+}
+inline int floor_clamped(float x, int lo, int hi)
+{
+    x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
+    int i = (int)x;
+    return i - ((float)i > x ? 1 : 0);
+}
 
 typedef struct {
-    int sub;                 // linear subcube id
-    int vertex;              // offset of the cell's lower corner inside its brick
-    int leaf;                // 2x2x2-cell leaf inside the subcube: bit of the subcube mask
-    float fx, fy, fz;        // position inside the cell
-    int sx, sy, sz;          // subcube coordinates
-} Location;
-
-inline int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
-
-inline Location locate(float px, float py, float pz, __constant FrameParams* fp)
-{
-    Location L;
-    float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
-    px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
-    py = py < 0.0f ? 0.0f : (py > my ? my : py);
-    pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
-    int cx = (int)px, cy = (int)py, cz = (int)pz;
-    cx = cx > fp->size[0] - 2 ? fp->size[0] - 2 : cx;
-    cy = cy > fp->size[1] - 2 ? fp->size[1] - 2 : cy;
-    cz = cz > fp->size[2] - 2 ? fp->size[2] - 2 : cz;
-    L.fx = px - (float)cx;
-    L.fy = py - (float)cy;
-    L.fz = pz - (float)cz;
-    L.sx = cx >> LOG2_SUBCUBE;
-    L.sy = cy >> LOG2_SUBCUBE;
-    L.sz = cz >> LOG2_SUBCUBE;
-    int lx = cx & (SUBCUBE - 1), ly = cy & (SUBCUBE - 1), lz = cz & (SUBCUBE - 1);
-    L.sub = (L.sz * fp->grid[1] + L.sy) * fp->grid[0] + L.sx;
-    L.vertex = (lz * BRICK_SIDE + ly) * BRICK_SIDE + lx;
-    L.leaf = ((lz >> 1) * HALF_SUBCUBE + (ly >> 1)) * HALF_SUBCUBE + (lx >> 1);
-    return L;
-}
+    float ox, oy, oz;        // eye, voxel coordinates
+    float dx, dy, dz;        // direction per unit of t (world distance), voxel coordinates
+    float ix, iy, iz;        // 1 / direction, finite
+    float cr, cg, cb, ca;    // accumulated colour (premultiplied) and opacity
+    uint comp, trav;         // compositing and traversal steps of the current phase
+} Ray;
 
 inline float lerp3(float v000, float v001, float v010, float v011,
                    float v100, float v101, float v110, float v111, float fx, float fy, float fz)
@@ -54,36 +44,123 @@ inline float lerp3(float v000, float v001, float v010, float v011,
     return e + fz * (f - e);
 }
 
-// Interpolates at L (known to be in a visible leaf) and composites; the TF table is premultiplied
-// and opacity-corrected on the host.
-inline void composite(Location L, __constant FrameParams* fp,
-                      __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                      __global const int* brick_of, __global const float* table,
-                      float* cr, float* cg, float* cb, float* ca)
+inline void composite_entry(Ray* r, __global const float* e)
 {
-    int brick = brick_of[L.sub];
-    float d, g;
-    if (brick < 0) {
-        d = fp->background;
-        g = 0.0f;
-    } else {
-        int o = brick * BRICK_VERTS + L.vertex;
-        __global const DENSITY_T* D = brick_density + o;
-        __global const float* G = brick_gradient + o;
-        const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
-        d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
-                  (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], L.fx, L.fy, L.fz);
-        g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], L.fx, L.fy, L.fz);
-    }
+    float w = 1.0f - r->ca;
+    r->cr += w * e[0];
+    r->cg += w * e[1];
+    r->cb += w * e[2];
+    r->ca += w * e[3];
+}
+
+inline __global const float* tf_entry(float d, float g, __constant FrameParams* fp, __global const float* table)
+{
     float xd = (d - fp->density_lo) * fp->density_scale;
     float xg = (g - fp->gradient_lo) * fp->gradient_scale;
     float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
     xd = xd < 0.0f ? 0.0f : (xd > nd1 ? nd1 : xd);
     xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
-    __global const float* e = table + (((int)xd) * fp->ng + (int)xg) * 4;
-    float w = 1.0f - *ca;
-    *cr += w * e[0];
-    *cg += w * e[1];
-    *cb += w * e[2];
-    *ca += w * e[3];
+    return table + (((int)xd) * fp->ng + (int)xg) * 4;
+}
+
+// Samples ia..ib of the ray, all inside subcube (sx, sy, sz) up to rounding. Returns 1 once the
+// ray is opaque (A >= ert).
+inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta, float ert,
+                         __constant FrameParams* fp,
+                         __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                         __global const int* brick_of, __global const ulong* subcube_mask,
+                         __global const float* table)
+{
+    const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
+    const ulong mask = subcube_mask[sub];
+    const int brick = brick_of[sub];
+    if (brick < 0) {
+        // A background subcube the TF shows: every sample is (background, 0).
+        __global const float* e = tf_entry(fp->background, 0.0f, fp, table);
+        for (int i = ia; i <= ib; ++i) {
+            composite_entry(r, e);
+            r->comp++;
+            if (r->ca >= ert)
+                return 1;
+        }
+        return 0;
+    }
+    const float lx = (float)(sx * SUBCUBE), ly = (float)(sy * SUBCUBE), lz = (float)(sz * SUBCUBE);
+    // Cells of this subcube inside the volume: a subcube at the far faces may be partial.
+    const int nx = (fp->size[0] - 1 - sx * SUBCUBE) < SUBCUBE ? fp->size[0] - 1 - sx * SUBCUBE : SUBCUBE;
+    const int ny = (fp->size[1] - 1 - sy * SUBCUBE) < SUBCUBE ? fp->size[1] - 1 - sy * SUBCUBE : SUBCUBE;
+    const int nz = (fp->size[2] - 1 - sz * SUBCUBE) < SUBCUBE ? fp->size[2] - 1 - sz * SUBCUBE : SUBCUBE;
+    const float fnx = (float)nx, fny = (float)ny, fnz = (float)nz;
+    __global const DENSITY_T* D0 = brick_density + brick * BRICK_VERTS;
+    __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    for (int i = ia; i <= ib; ++i) {
+        float t = (float)i * delta;
+        float qx = r->ox + t * r->dx - lx, qy = r->oy + t * r->dy - ly, qz = r->oz + t * r->dz - lz;
+        qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
+        qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
+        qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
+        int cx = (int)qx, cy = (int)qy, cz = (int)qz;
+        cx = cx > nx - 1 ? nx - 1 : cx;
+        cy = cy > ny - 1 ? ny - 1 : cy;
+        cz = cz > nz - 1 ? nz - 1 : cz;
+        int leaf = ((cz >> 1) * HALF_SUBCUBE + (cy >> 1)) * HALF_SUBCUBE + (cx >> 1);
+        if (!((mask >> leaf) & 1UL)) {
+            r->trav++;
+            continue;
+        }
+        float fx = qx - (float)cx, fy = qy - (float)cy, fz = qz - (float)cz;
+        int o = (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
+        __global const DENSITY_T* D = D0 + o;
+        __global const float* G = G0 + o;
+        float d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
+                        (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
+        float g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+        composite_entry(r, tf_entry(d, g, fp, table));
+        r->comp++;
+        if (r->ca >= ert)
+            return 1;
+    }
+    return 0;
+}
+
+// Samples ia..ib through the subcube grid: transparent subcubes (mask 0) cost one traversal step
+// each and are leapt over; the others are marched. Returns 1 once the ray is opaque.
+inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, float ert,
+                         __constant FrameParams* fp,
+                         __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                         __global const int* brick_of, __global const ulong* subcube_mask,
+                         __global const float* table)
+{
+    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+    const int gx1 = fp->grid[0] - 1, gy1 = fp->grid[1] - 1, gz1 = fp->grid[2] - 1;
+    int i = ia;
+    while (i <= ib) {
+        float t = (float)i * delta;
+        float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
+        px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
+        py = py < 0.0f ? 0.0f : (py > my ? my : py);
+        pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
+        int sx = (int)px >> LOG2_SUBCUBE, sy = (int)py >> LOG2_SUBCUBE, sz = (int)pz >> LOG2_SUBCUBE;
+        sx = sx > gx1 ? gx1 : sx;
+        sy = sy > gy1 ? gy1 : sy;
+        sz = sz > gz1 ? gz1 : sz;
+        // Last sample inside this subcube's box: exit through the nearest far face.
+        float hx = (float)((r->ix > 0.0f ? sx + 1 : sx) * SUBCUBE);
+        float hy = (float)((r->iy > 0.0f ? sy + 1 : sy) * SUBCUBE);
+        float hz = (float)((r->iz > 0.0f ? sz + 1 : sz) * SUBCUBE);
+        float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
+        float te = tx < ty ? tx : ty;
+        te = te < tz ? te : tz;
+        int ie = floor_clamped(te * inv_delta, i, ib);
+        const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
+        if (subcube_mask[sub] == 0UL) {
+            r->trav++;
+        } else if (march_subcube(r, sx, sy, sz, i, ie, delta, ert, fp, brick_density, brick_gradient,
+                                 brick_of, subcube_mask, table)) {
+            return 1;
+        }
+        i = ie + 1;
+    }
+    return 0;
 }
