@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
 
 PAPER_DATASETS = ("bonsai", "engine", "embryo", "lidc2_chest_ct", "mr_head", "tooth")
 
@@ -24,14 +23,7 @@ def load_dataset(name, folder):
     return tc.load(Path(folder) / f"{name}.json")
 
 
-def generated_sphere_shells(n, seed=0):
-    """A paper-sized synthetic volume: nested noisy spherical shells (uint8), any size n^3."""
-    import tilecast as tc
-    rng = np.random.default_rng(seed)
-    ax = (np.arange(n, dtype=np.float32) - (n - 1) / 2) / (n / 2)
-    r = np.sqrt(ax[:, None, None] ** 2 + ax[None, :, None] ** 2 + ax[None, None, :] ** 2)
-    field = 0.5 + 0.5 * np.cos(r * 6 * np.pi)
-    field *= r < 0.95
-    field += 0.05 * rng.random(field.shape, dtype=np.float32)
-    data = np.clip(field * 255, 0, 255).astype(np.uint8)
-    return tc.Volume(data, name=f"shells{n}")
+def generated(n):
+    """A generated n^3 volume (nested noisy shells, tilecast.procedural) for paper-like sizes."""
+    from tilecast.procedural import nested_shells
+    return nested_shells(n)

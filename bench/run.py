@@ -11,7 +11,7 @@ from pathlib import Path
 
 from tilecast.atomic import atomic_write
 
-from .datasets import PAPER_DATASETS, data_dir, generated_sphere_shells, load_dataset
+from .datasets import PAPER_DATASETS, data_dir, generated, load_dataset
 from .protocol import VIEWS, mean_over_views, measure_views
 from . import tables
 
@@ -50,7 +50,7 @@ def main(argv=None):
             print(f"skipping {name}: no data folder (give --data)")
             continue
         volumes.append(load_dataset(name, folder))
-    volumes += [generated_sphere_shells(int(n)) for n in filter(None, args.generated.split(","))]
+    volumes += [generated(int(n)) for n in filter(None, args.generated.split(","))]
     sizes = [int(s) for s in args.sizes.split(",")]
     distances = args.distances.split(",")
     results = {"env": env, "datasets": []}

@@ -44,6 +44,7 @@ if str(_TESTS) not in sys.path:
 
 import reference  # noqa: E402
 import tilecast as tc  # noqa: E402
+from tilecast import procedural  # noqa: E402
 
 DATA_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -58,31 +59,15 @@ def _grid(shape, lo=-1.0, hi=1.0):
     return np.meshgrid(*axes, indexing="ij")
 
 
-def _smooth_noise(rng, shape, sigma):
-    """Gaussian-filtered white noise (FFT convolution, periodic), normalised to [0, 1]."""
-    noise = rng.standard_normal(shape)
-    freqs = np.meshgrid(*[np.fft.fftfreq(n) for n in shape], indexing="ij")
-    k2 = sum(f * f for f in freqs)
-    filt = np.exp(-2.0 * (math.pi * sigma) ** 2 * k2)
-    field = np.fft.ifftn(np.fft.fftn(noise) * filt).real
-    field -= field.min()
-    return field / field.max()
+_smooth_noise = procedural.smooth_noise
 
 
 def make_shell(n=40, radius=12.0, width=3.0, seed=SEED):
-    rng = np.random.default_rng(seed)
-    c = (n - 1) / 2.0
-    z, y, x = np.meshgrid(*[np.arange(n, dtype=np.float64) - c] * 3, indexing="ij")
-    r = np.sqrt(x * x + y * y + z * z)
-    field = 220.0 * np.exp(-(((r - radius) / width) ** 2)) + 3.0 * _smooth_noise(rng, (n, n, n), 1.5)
-    return tc.Volume(np.clip(np.rint(field), 0, 255).astype(np.uint8), name="shell")
+    return procedural.spherical_shell(n, radius=radius, width=width, noise=3.0, seed=seed, name="shell")
 
 
 def make_marschner_lobb(n=41, f_m=6.0, alpha=0.25):
-    z, y, x = _grid((n, n, n))
-    rho_r = np.cos(2 * math.pi * f_m * np.cos(math.pi * np.sqrt(x * x + y * y) / 2))
-    field = (1.0 - np.sin(math.pi * z / 2) + alpha * (1.0 + rho_r)) / (2.0 * (1.0 + alpha))
-    return tc.Volume(field.astype(np.float32), name="ml41")
+    return procedural.marschner_lobb(n, f_m=f_m, alpha=alpha, name="ml41")
 
 
 def make_random16(shape=(36, 40, 44), seed=SEED + 1):

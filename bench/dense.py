@@ -1,0 +1,166 @@
+"""The dense-throughput probe: tilecast's Phase II kernel on a small, cache-resident volume with a
+transfer function that composites every sample, giving compositions per second per compute unit:
+the ceiling that real renders are measured against (their compositions + traversal steps per second
+per compute unit, divided by this).
+
+The volume is n^3 uint8 noise in [1, 255] with background 0 (so no subcube is left out as
+background and none is transparent); the TF gives every bin the same small opacity (0.002 before
+the step correction), ert = 1.0, so no ray terminates early; k = 0, so every ray walks the subcube
+grid and every sample inside the box is one composition (traversal_steps stays 0). The camera is the
+paper's close view at zenith 45, azimuth 102, so the box covers most of the screen.
+
+    python -m tilecast.bench.dense                       # 64^3, 512^2, device default, current threads
+    python -m tilecast.bench.dense --threads 1,2 --device 'PoCL 3.0'   # one worker process per count
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from .scaling import ENV_VAR, Meter, run_worker, worker_runtime, write_result
+
+DEFAULTS = {"n": 64, "size": 512, "alpha": 0.002, "repeats": 5, "warmup": 1, "zenith": 45.0, "azimuth": 102.0,
+            "distance": "close"}
+
+
+def dense_volume(n, seed=0):
+    import numpy as np
+    import tilecast as tc
+    rng = np.random.default_rng(seed)
+    data = rng.integers(1, 256, size=(n, n, n), dtype=np.uint8)
+    return tc.Volume(data, background=0.0, name=f"dense{n}")
+
+
+def dense_tf(alpha):
+    import numpy as np
+    import tilecast as tc
+    table = np.empty((16, 4, 4))
+    table[..., :3] = 0.8
+    table[..., 3] = alpha
+    return tc.TransferFunction.from_table(table, density_range=(0, 256), gradient_range=(0, 256), name="dense")
+
+
+def probe(device=None, n=64, size=512, alpha=0.002, repeats=5, warmup=1, zenith=45.0, azimuth=102.0,
+          distance="close", runtime=None):
+    """Measure in this process (its compute units as they are). Returns a JSON-able dict."""
+    import tilecast as tc
+    from tilecast.camera import Camera
+    rt = runtime if runtime is not None else tc.clrt.default_runtime(device)
+    vol = dense_volume(n)
+    renderer = tc.Renderer(vol, k=0, ert=1.0, device=rt, cache=True)
+    tf = dense_tf(alpha)
+    cam = Camera.paper_view(vol, zenith=zenith, azimuth=azimuth, distance=distance, width=size, height=size)
+    for _ in range(warmup):
+        renderer.render(tf, cam)
+    frames = []
+    for _ in range(repeats):
+        m = Meter().start()
+        f = renderer.render(tf, cam)
+        acc = m.stop()
+        frames.append((acc, f.stats, f.rgba))
+    cu = rt.compute_units
+    st = frames[-1][1]
+    comp, trav = st["compositions"], st["traversal_steps"]
+    p2 = [s["phase2_seconds"] for _, s, _ in frames]
+    cpu = [a["cpu_seconds"] for a, _, _ in frames]
+    wall = [a["wall_seconds"] for a, _, _ in frames]
+    alpha_max = float(frames[-1][2][..., 3].max())
+    hit = float((frames[-1][2][..., 3] > 0).mean())
+    med = statistics.median
+    out = {
+        "device": rt.describe(), "compute_units": cu, "n": n, "size": size, "alpha": alpha, "repeats": repeats,
+        "warmup": warmup, "view": [zenith, azimuth], "distance": distance,
+        "brick_bytes": int(renderer.index.brick_density.nbytes + renderer.index.brick_gradient.nbytes),
+        "compositions": comp, "traversal_steps": trav, "max_opacity": alpha_max, "pixels_hit": hit,
+        "phase2_seconds": {"median": med(p2), "min": min(p2), "max": max(p2)},
+        "frame_seconds": {"median": med(wall), "min": min(wall), "max": max(wall)},
+        "cpu_seconds": {"median": med(cpu), "min": min(cpu), "max": max(cpu)},
+        # The ceiling: compositions per Phase II wall second per compute unit (median frame).
+        "compositions_per_second_per_core": comp / med(p2) / cu,
+        "best_compositions_per_second_per_core": comp / min(p2) / cu,
+        # Steal-free: per process CPU second over the whole render call (Phase I is tiny at k = 0).
+        "compositions_per_cpu_second": comp / med(cpu),
+        "loadavg": list(os.getloadavg()),
+    }
+    if "steal_seconds" in frames[0][0]:
+        out["steal_seconds"] = med(a["steal_seconds"] for a, _, _ in frames)
+        out["other_busy_seconds"] = med(a["other_busy_seconds"] for a, _, _ in frames)
+    return out
+
+
+def run_dense(threads=None, device=None, verbose=True, **kw):
+    """threads None: probe in this process; else one worker process per thread count."""
+    if not threads:
+        r = probe(device=device, **kw)
+        if verbose:
+            print(summary_line(r), flush=True)
+        return [r]
+    out = []
+    for n in threads:
+        args = ["--threads", n] + (["--device", device] if device else [])
+        for key, v in kw.items():
+            args += [f"--{key}", v]
+        r = run_worker("tilecast.bench.dense", args, n)
+        if verbose:
+            print(summary_line(r), flush=True)
+        out.append(r)
+    return out
+
+
+def summary_line(r):
+    return (f"dense {r['n']}³ {r['size']}² on {r['device']['platform_version'].split('  ')[0]}, {r['compute_units']} CU: "
+            f"{r['compositions'] / 1e6:.1f} M compositions, Phase II {r['phase2_seconds']['median']:.3f} s -> "
+            f"{r['compositions_per_second_per_core'] / 1e6:.1f} M/s per core "
+            f"({r['compositions_per_cpu_second'] / 1e6:.1f} M per CPU second; traversal {r['traversal_steps']}, "
+            f"max opacity {r['max_opacity']:.3f})")
+
+
+def ceiling_ratio(view_records, ceiling, compute_units):
+    """Real-render throughput over the ceiling, for bench/protocol.py records: (compositions +
+    traversal steps) per Phase II second per compute unit, mean over views, / ceiling."""
+    rates = [(v["counters"]["compositions"] + v["counters"]["traversal_steps"]) / v["phase2_seconds"]["median"]
+             / compute_units for v in view_records]
+    return sum(rates) / len(rates) / ceiling
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m tilecast.bench.dense", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--threads", default=None, help="comma list of compute-unit counts, one worker process each")
+    p.add_argument("--device", default=None)
+    p.add_argument("--n", type=int, default=DEFAULTS["n"], help="volume side (default 64: fits in cache)")
+    p.add_argument("--size", type=int, default=DEFAULTS["size"])
+    p.add_argument("--alpha", type=float, default=DEFAULTS["alpha"])
+    p.add_argument("--repeats", type=int, default=DEFAULTS["repeats"])
+    p.add_argument("--warmup", type=int, default=DEFAULTS["warmup"])
+    p.add_argument("--out", default=None, help="write the JSON list here")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--result", default=None, help=argparse.SUPPRESS)
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    kw = {"n": args.n, "size": args.size, "alpha": args.alpha, "repeats": args.repeats, "warmup": args.warmup}
+    if args.worker:
+        n = int(args.threads)
+        rt = worker_runtime(args.device, n)
+        write_result(args.result, probe(runtime=rt, **kw))
+        return 0
+    threads = [int(t) for t in args.threads.split(",")] if args.threads else None
+    res = run_dense(threads, args.device, **kw)
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_result(out, res)
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
