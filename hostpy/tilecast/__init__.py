@@ -5,7 +5,8 @@ from .errors import (CameraError, DeviceError, RenderOptionError, TilecastError,
                      VolumeDataError, VolumeFileError)
 from .io import load
 from .preprocess import build_index
-from .render import Frame, Renderer
+from .frame import Frame
+from .render import Renderer
 from .transfer import TransferFunction, default_transfer_function
 from .volume import Volume
 

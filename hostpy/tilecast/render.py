@@ -6,10 +6,10 @@ import time
 import numpy as np
 
 from . import clrt
-from .atomic import atomic_write
 from .camera import Camera
 from .classification import Classification
 from .errors import RenderOptionError, TilecastError
+from .frame import Frame
 from .layouts import COUNTER_FIELDS, FRAME_DTYPE
 from .phase1 import TILE, build_tile_lists
 from .preprocess import build_index
@@ -37,21 +37,6 @@ def frame_memory_bytes(width, height, k):
     host copy), the tile list offsets, and list entries at an eighth of the worst case k per tile."""
     tiles = -(-width // 2) * -(-height // 2)
     return width * height * 32 + tiles * 4 + tiles * max(k, 1) * 4 // 8
-
-
-class Frame:
-    """A rendered image: rgba (H, W, 4) float32, colour premultiplied (over black), and counters."""
-
-    def __init__(self, rgba, stats):
-        self.rgba, self.stats = rgba, stats
-
-    def to_uint8(self):
-        return (np.clip(self.rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-
-    def save(self, path):
-        """PNG of the image over a black background (written to a temporary name, then renamed)."""
-        from PIL import Image
-        atomic_write(path, lambda f: Image.fromarray(self.to_uint8(), "RGB").save(f, format="PNG"))
 
 
 class Renderer:
