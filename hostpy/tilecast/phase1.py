@@ -10,11 +10,16 @@ blocks so that the fullness test sees what earlier chunks filled.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from .layouts import BLOCK_DTYPE
 
 TILE = 2                 # pixels per list tile side
+# Threads of Phase I (screen bands). 1 until measured faster on a quiet machine: with both cores
+# busy, two bands ran 1.1-1.5x slower than one.
+PHASE1_THREADS = 1
 _PIXEL_MARGIN = 0.01     # widen projections so host/kernel rounding never drops a block a ray meets
 
 
@@ -83,40 +88,31 @@ class TileLists:
         return w
 
 
-def build_tile_lists(classification, camera, k, chunk=2048):
-    index = classification.index
-    tiles_x = -(-camera.width // TILE)
-    tiles_y = -(-camera.height // TILE)
-    n_tiles = tiles_x * tiles_y
-    cand = classification.blocks
-    empty = TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
-                      tiles_x, tiles_y, k, 0)
-    if k == 0 or cand["level"].size == 0:
-        return empty
-    spacing_xyz = np.array(index.spacing[::-1])
-    eye_cells = camera.eye / spacing_xyz
-    order = np.argsort(front_to_back_keys(cand, index.depth, index.subcube, eye_cells), kind="stable")
-    lo, hi = cand["lo"][order], cand["hi"][order]
-    rect = tile_rects(camera, lo * spacing_xyz, hi * spacing_xyz, tiles_x, tiles_y)
-    on_screen = rect[:, 0] >= 0
-    order, lo, hi, rect = order[on_screen], lo[on_screen], hi[on_screen], rect[on_screen]
-
+def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
+    """Deal the ordered blocks (rows of rect, clipped to tile rows [ty0, ty1)) to the tiles of one
+    screen band. Returns the band's per-tile counts and chunks of (tile, rank in tile, block row)."""
+    n_tiles = (ty1 - ty0) * tiles_x
     counts = np.zeros(n_tiles, np.int64)
-    kept = []                                                   # (tile, rank in tile, block) per chunk
+    kept = []
     skipped = 0
+    ids_all = np.flatnonzero((rect[:, 1] < ty1) & (rect[:, 3] >= ty0))
+    r_all = rect[ids_all].copy()
+    r_all[:, 1] = np.maximum(r_all[:, 1], ty0) - ty0
+    r_all[:, 3] = np.minimum(r_all[:, 3], ty1 - 1) - ty0
+    band_h = ty1 - ty0
     start = 0
-    while start < order.size:
-        stop = min(start + chunk, order.size)
-        r = rect[start:stop]
+    while start < ids_all.size:
+        stop = min(start + chunk, ids_all.size)
+        r = r_all[start:stop]
         # Skip test: a block adds nothing when every tile of its rectangle is full.
-        full = (counts >= k).reshape(tiles_y, tiles_x)
-        sat = np.zeros((tiles_y + 1, tiles_x + 1), np.int64)
+        full = (counts >= k).reshape(band_h, tiles_x)
+        sat = np.zeros((band_h + 1, tiles_x + 1), np.int64)
         sat[1:, 1:] = full.cumsum(0).cumsum(1)
         n_full = sat[r[:, 3] + 1, r[:, 2] + 1] - sat[r[:, 1], r[:, 2] + 1] - sat[r[:, 3] + 1, r[:, 0]] + sat[r[:, 1], r[:, 0]]
         wid, hgt = r[:, 2] - r[:, 0] + 1, r[:, 3] - r[:, 1] + 1
         live = n_full < wid * hgt
         skipped += int((~live).sum())
-        ids = np.arange(start, stop)[live]
+        ids = ids_all[start:stop][live]
         r, wid, area = r[live], wid[live], (wid * hgt)[live]
         if ids.size:
             # (block, tile) pairs in block order, then grouped by tile keeping block order: a sort
@@ -137,16 +133,49 @@ def build_tile_lists(classification, camera, k, chunk=2048):
             ok = rank < k
             tile, rank, pair_block = tile[ok], rank[ok], pair_block[ok]
             counts += np.bincount(tile, minlength=n_tiles)
-            kept.append((tile, rank, pair_block))
+            kept.append((tile + ty0 * tiles_x, rank, pair_block))
         start = stop
         chunk *= 2
+    return counts, kept, skipped
+
+
+def build_tile_lists(classification, camera, k, chunk=2048, threads=None):
+    """Tile lists for one view. The screen is cut into one band of tile rows per thread (the
+    paper's static partition of Phase I); numpy releases the GIL in the heavy loops."""
+    index = classification.index
+    tiles_x = -(-camera.width // TILE)
+    tiles_y = -(-camera.height // TILE)
+    n_tiles = tiles_x * tiles_y
+    cand = classification.blocks
+    if k == 0 or cand["level"].size == 0:
+        return TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
+                         tiles_x, tiles_y, k, 0)
+    spacing_xyz = np.array(index.spacing[::-1])
+    eye_cells = camera.eye / spacing_xyz
+    order = np.argsort(front_to_back_keys(cand, index.depth, index.subcube, eye_cells), kind="stable")
+    lo, hi = cand["lo"][order], cand["hi"][order]
+    rect = tile_rects(camera, lo * spacing_xyz, hi * spacing_xyz, tiles_x, tiles_y)
+    on_screen = rect[:, 0] >= 0
+    order, lo, hi, rect = order[on_screen], lo[on_screen], hi[on_screen], rect[on_screen]
+
+    threads = threads or PHASE1_THREADS
+    bands = np.unique(np.linspace(0, tiles_y, min(threads, tiles_y) + 1).astype(int))
+    jobs = [(rect, tiles_x, int(a), int(b), k, chunk) for a, b in zip(bands[:-1], bands[1:])]
+    if len(jobs) > 1:
+        with ThreadPoolExecutor(len(jobs)) as pool:
+            results = list(pool.map(lambda job: _deal_band(*job), jobs))
+    else:
+        results = [_deal_band(*jobs[0])]
+    counts = np.concatenate([c for c, _, _ in results])
+    kept = [part for _, parts, _ in results for part in parts]
+    skipped = sum(s for _, _, s in results)
+
     offsets = np.zeros(n_tiles + 1, np.int32)
     offsets[1:] = np.cumsum(counts)
     if not kept:
         return TileLists(offsets, np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE), tiles_x, tiles_y, k, skipped)
-    n_entries = int(offsets[-1])
-    entries = np.empty(n_entries, np.int64)
-    for tile, rank, blk in kept:                                 # a few chunks, not tiles
+    entries = np.empty(int(offsets[-1]), np.int64)
+    for tile, rank, blk in kept:                                 # a few chunks per band, not tiles
         entries[offsets[tile] + rank] = blk
     # Compact block table holding only listed blocks; ids stay in front-to-back order.
     used = np.zeros(order.size, bool)
