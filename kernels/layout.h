@@ -38,6 +38,12 @@ typedef struct {
     int ng;
     int size[3];
     int grid[3];
+    float spacing[3];
+    float ambient;
+    float diffuse;
+    float specular;
+    float shininess;
+    int jitter_seed;
 } FrameParams;
 
 #define N_COUNTERS 5        // compositions_k, traversal_k, compositions_beyond, traversal_beyond, tasks

@@ -18,4 +18,7 @@ __kernel void layout_probe(__global int* out)
     out[i++] = OFF(FrameParams, tiles_x); out[i++] = OFF(FrameParams, fine_x); out[i++] = OFF(FrameParams, n_fine);
     out[i++] = OFF(FrameParams, n_tasks); out[i++] = OFF(FrameParams, k); out[i++] = OFF(FrameParams, nd);
     out[i++] = OFF(FrameParams, ng); out[i++] = OFF(FrameParams, size); out[i++] = OFF(FrameParams, grid);
+    out[i++] = OFF(FrameParams, spacing); out[i++] = OFF(FrameParams, ambient); out[i++] = OFF(FrameParams, diffuse);
+    out[i++] = OFF(FrameParams, specular); out[i++] = OFF(FrameParams, shininess);
+    out[i++] = OFF(FrameParams, jitter_seed);
 }

@@ -16,6 +16,7 @@ void render(__constant FrameParams* fp,
             __global const float* brick_gradient,
             __global const int* brick_of,
             __global const ulong* subcube_mask,
+            __global const float* subcube_range,
             __global const float* table,
             __global const int* tile_offsets,
             __global const int* tile_blocks,
@@ -74,6 +75,10 @@ void render(__constant FrameParams* fp,
             r.ix = safe_inverse(dx); r.iy = safe_inverse(dy); r.iz = safe_inverse(dz);
             r.cr = 0.0f; r.cg = 0.0f; r.cb = 0.0f; r.ca = 0.0f;
             r.comp = 0; r.trav = 0;
+            r.jit = JITTER ? pixel_jitter(px, py, fp->jitter_seed) : 0.0f;
+            r.lx = -wx * inv_len; r.ly = -wy * inv_len; r.lz = -wz * inv_len;
+            r.best_d = BLEND == 1 ? -INFINITY : INFINITY;
+            r.best_g = 0.0f;
 
             // Volume box [0, size-1] by slabs.
             float a0 = (0.0f - ox) * r.ix, a1 = (mx - ox) * r.ix;
@@ -88,9 +93,23 @@ void render(__constant FrameParams* fp,
             t0 = t0 > s0 ? t0 : s0;
             t1 = t1 < s1 ? t1 : s1;
             t0 = t0 > 0.0f ? t0 : 0.0f;
-            int i_next = ceil_clamped(t0 * inv_delta, 0, SAMPLE_LIMIT);
-            int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta, -1, SAMPLE_LIMIT) : -1;
+            int i_next = ceil_clamped(t0 * inv_delta - JIT(&r), 0, SAMPLE_LIMIT);
+            int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta - JIT(&r), -1, SAMPLE_LIMIT) : -1;
             int done = i_next > i_last;
+#if BLEND != 0
+            // Intensity projections see every sample: no lists, no early termination.
+            if (!done) {
+                project_walk(&r, i_next, i_last, delta, inv_delta, fp, brick_density, brick_gradient, brick_of,
+                             subcube_range);
+                if (BLEND == 1 ? r.best_d > -INFINITY : r.best_d < INFINITY) {
+                    __global const float* e = tf_entry(r.best_d, r.best_g, fp, table);
+                    r.cr = e[0]; r.cg = e[1]; r.cb = e[2]; r.ca = e[3];
+                }
+                comp_b += r.comp;
+                trav_b += r.trav;
+            }
+            done = 1;
+#endif
 
             // Within k: the tile's list, front to back.
             const int tile = (py >> 1) * fp->tiles_x + (px >> 1);
@@ -108,8 +127,8 @@ void render(__constant FrameParams* fp,
                 w1 = u0 < u1 ? u1 : u0;
                 tb0 = tb0 > w0 ? tb0 : w0;
                 tb1 = tb1 < w1 ? tb1 : w1;
-                int ia = ceil_clamped(tb0 * inv_delta, i_next, SAMPLE_LIMIT);
-                int ib = floor_clamped(tb1 * inv_delta, -1, i_last);
+                int ia = ceil_clamped(tb0 * inv_delta - JIT(&r), i_next, SAMPLE_LIMIT);
+                int ib = floor_clamped(tb1 * inv_delta - JIT(&r), -1, i_last);
                 if (tb1 < tb0 || ia > ib) {
                     r.trav++;
                     continue;
@@ -129,7 +148,7 @@ void render(__constant FrameParams* fp,
             r.trav = 0;
 
             // Beyond k: only a full list can have missed blocks, all of them behind its last one.
-            if (!done && e1 - e0 >= fp->k && i_next <= i_last) {
+            if (BLEND == 0 && !done && e1 - e0 >= fp->k && i_next <= i_last) {
                 walk_subcubes(&r, i_next, i_last, delta, inv_delta, ert, fp, brick_density, brick_gradient,
                               brick_of, subcube_mask, table);
                 comp_b += r.comp;

@@ -1,9 +1,28 @@
 #pragma once
 // Provides: marching a ray's samples through one subcube (leaf-mask test, trilinear density and
-// gradient from the subcube's brick, TF look-up, compositing) and a grid walk over subcubes that
-// leaps transparent ones. Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those
+// gradient from the subcube's brick, TF look-up, optional headlight shading, compositing), the
+// same for maximum/minimum intensity projection, and grid walks over subcubes that leap the ones
+// that cannot contribute. Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those
 // builtins are not inlined.
+// Build options: BLEND (0 composite, 1 maximum, 2 minimum intensity), SHADING (0/1), JITTER (0/1).
 #include "layout.h"
+
+#ifndef BLEND
+#define BLEND 0
+#endif
+#ifndef SHADING
+#define SHADING 0
+#endif
+#ifndef JITTER
+#define JITTER 0
+#endif
+
+// Sample i of a ray sits at t = (i + jitter) * delta; jitter is 0 unless built with JITTER.
+#if JITTER
+#define JIT(r) ((r)->jit)
+#else
+#define JIT(r) 0.0f
+#endif
 
 #define BRICK_SIDE (SUBCUBE + 1)
 #define BRICK_VERTS (BRICK_SIDE * BRICK_SIDE * BRICK_SIDE)
@@ -30,7 +49,22 @@ typedef struct {
     float ix, iy, iz;        // 1 / direction, finite
     float cr, cg, cb, ca;    // accumulated colour (premultiplied) and opacity
     uint comp, trav;         // compositing and traversal steps of the current phase
+    float jit;               // ray start offset in [0, 1) samples (JITTER)
+    float lx, ly, lz;        // towards the eye, world coordinates (SHADING headlight)
+    float best_d, best_g;    // extreme density so far and its gradient (BLEND 1, 2)
 } Ray;
+
+// Per-pixel offset in [0, 1): an integer hash, so jittered images are reproducible.
+inline float pixel_jitter(int px, int py, int seed)
+{
+    uint h = ((uint)px * 0x8da6b343u) ^ ((uint)py * 0xd8163841u) ^ ((uint)seed * 0xcb1ab31fu);
+    h ^= h >> 16;
+    h *= 0x7feb352du;
+    h ^= h >> 15;
+    h *= 0x846ca68bu;
+    h ^= h >> 16;
+    return (float)(h >> 8) * (1.0f / 16777216.0f);
+}
 
 inline float lerp3(float v000, float v001, float v010, float v011,
                    float v100, float v101, float v110, float v111, float fx, float fy, float fz)
@@ -95,7 +129,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
-        float t = (float)i * delta;
+        float t = ((float)i + JIT(r)) * delta;
         float qx = r->ox + t * r->dx - lx, qy = r->oy + t * r->dy - ly, qz = r->oz + t * r->dz - lz;
         qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
         qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
@@ -113,10 +147,39 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
         int o = (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
         __global const DENSITY_T* D = D0 + o;
         __global const float* G = G0 + o;
-        float d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
-                        (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
+        float v000 = (float)D[0], v001 = (float)D[1], v010 = (float)D[Y], v011 = (float)D[Y + 1];
+        float v100 = (float)D[Z], v101 = (float)D[Z + 1], v110 = (float)D[Z + Y], v111 = (float)D[Z + Y + 1];
+        float d = lerp3(v000, v001, v010, v011, v100, v101, v110, v111, fx, fy, fz);
         float g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
-        composite_entry(r, tf_entry(d, g, fp, table));
+        __global const float* e = tf_entry(d, g, fp, table);
+#if SHADING
+        // Normal: the exact gradient of the trilinear reconstruction in this cell (it reuses the
+        // corners already loaded), in world units; two-sided Blinn-Phong with a headlight (H = L).
+        float ax = v001 - v000, bx = v011 - v010, cx_ = v101 - v100, dx_ = v111 - v110;
+        float ex = ax + fy * (bx - ax), gx_ = ex + fz * ((cx_ + fy * (dx_ - cx_)) - ex);
+        float ay = v010 - v000, by = v011 - v001, cy_ = v110 - v100, dy_ = v111 - v101;
+        float ey = ay + fx * (by - ay), gy_ = ey + fz * ((cy_ + fx * (dy_ - cy_)) - ey);
+        float az = v100 - v000, bz = v101 - v001, cz_ = v110 - v010, dz_ = v111 - v011;
+        float ez = az + fx * (bz - az), gz_ = ez + fy * ((cz_ + fx * (dz_ - cz_)) - ez);
+        gx_ /= fp->spacing[0];
+        gy_ /= fp->spacing[1];
+        gz_ /= fp->spacing[2];
+        float gg = gx_ * gx_ + gy_ * gy_ + gz_ * gz_;
+        float ndl = 1.0f;
+        if (gg > 1e-20f) {
+            ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / sqrt(gg);
+            ndl = ndl < 0.0f ? -ndl : ndl;
+        }
+        float lit = fp->ambient + fp->diffuse * ndl;
+        float spec = fp->specular * (ndl > 0.0f ? pow(ndl, fp->shininess) : 0.0f) * e[3];
+        float w = 1.0f - r->ca;
+        r->cr += w * (e[0] * lit + spec);
+        r->cg += w * (e[1] * lit + spec);
+        r->cb += w * (e[2] * lit + spec);
+        r->ca += w * e[3];
+#else
+        composite_entry(r, e);
+#endif
         r->comp++;
         if (r->ca >= ert)
             return 1;
@@ -136,7 +199,7 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
     const int gx1 = fp->grid[0] - 1, gy1 = fp->grid[1] - 1, gz1 = fp->grid[2] - 1;
     int i = ia;
     while (i <= ib) {
-        float t = (float)i * delta;
+        float t = ((float)i + JIT(r)) * delta;
         float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
         px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
         py = py < 0.0f ? 0.0f : (py > my ? my : py);
@@ -152,7 +215,7 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
         float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
         float te = tx < ty ? tx : ty;
         te = te < tz ? te : tz;
-        int ie = floor_clamped(te * inv_delta, i, ib);
+        int ie = floor_clamped(te * inv_delta - JIT(r), i, ib);
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         if (subcube_mask[sub] == 0UL) {
             r->trav++;
@@ -163,4 +226,89 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
         i = ie + 1;
     }
     return 0;
+}
+
+// Maximum (BLEND 1) or minimum (BLEND 2) intensity projection over samples ia..ib inside subcube
+// (sx, sy, sz): keeps the first extreme density along the ray and its gradient.
+inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta,
+                            __constant FrameParams* fp,
+                            __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                            __global const int* brick_of)
+{
+    const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
+    const int brick = brick_of[sub];
+    if (brick < 0) {
+        float d = fp->background;
+        if (BLEND == 1 ? d > r->best_d : d < r->best_d) {
+            r->best_d = d;
+            r->best_g = 0.0f;
+        }
+        r->comp += ib - ia + 1;
+        return;
+    }
+    const float lx = (float)(sx * SUBCUBE), ly = (float)(sy * SUBCUBE), lz = (float)(sz * SUBCUBE);
+    const int nx = (fp->size[0] - 1 - sx * SUBCUBE) < SUBCUBE ? fp->size[0] - 1 - sx * SUBCUBE : SUBCUBE;
+    const int ny = (fp->size[1] - 1 - sy * SUBCUBE) < SUBCUBE ? fp->size[1] - 1 - sy * SUBCUBE : SUBCUBE;
+    const int nz = (fp->size[2] - 1 - sz * SUBCUBE) < SUBCUBE ? fp->size[2] - 1 - sz * SUBCUBE : SUBCUBE;
+    const float fnx = (float)nx, fny = (float)ny, fnz = (float)nz;
+    __global const DENSITY_T* D0 = brick_density + brick * BRICK_VERTS;
+    __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    for (int i = ia; i <= ib; ++i) {
+        float t = ((float)i + JIT(r)) * delta;
+        float qx = r->ox + t * r->dx - lx, qy = r->oy + t * r->dy - ly, qz = r->oz + t * r->dz - lz;
+        qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
+        qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
+        qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
+        int cx = (int)qx, cy = (int)qy, cz = (int)qz;
+        cx = cx > nx - 1 ? nx - 1 : cx;
+        cy = cy > ny - 1 ? ny - 1 : cy;
+        cz = cz > nz - 1 ? nz - 1 : cz;
+        float fx = qx - (float)cx, fy = qy - (float)cy, fz = qz - (float)cz;
+        __global const DENSITY_T* D = D0 + (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
+        float d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
+                        (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
+        r->comp++;
+        if (BLEND == 1 ? d > r->best_d : d < r->best_d) {
+            __global const float* G = G0 + (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
+            r->best_d = d;
+            r->best_g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+        }
+    }
+}
+
+// Intensity projection over samples ia..ib through the subcube grid, leaping every subcube whose
+// density range cannot beat the extreme found so far.
+inline void project_walk(Ray* r, int ia, int ib, float delta, float inv_delta, __constant FrameParams* fp,
+                         __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                         __global const int* brick_of, __global const float* subcube_range)
+{
+    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+    const int gx1 = fp->grid[0] - 1, gy1 = fp->grid[1] - 1, gz1 = fp->grid[2] - 1;
+    int i = ia;
+    while (i <= ib) {
+        float t = ((float)i + JIT(r)) * delta;
+        float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
+        px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
+        py = py < 0.0f ? 0.0f : (py > my ? my : py);
+        pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
+        int sx = (int)px >> LOG2_SUBCUBE, sy = (int)py >> LOG2_SUBCUBE, sz = (int)pz >> LOG2_SUBCUBE;
+        sx = sx > gx1 ? gx1 : sx;
+        sy = sy > gy1 ? gy1 : sy;
+        sz = sz > gz1 ? gz1 : sz;
+        float hx = (float)((r->ix > 0.0f ? sx + 1 : sx) * SUBCUBE);
+        float hy = (float)((r->iy > 0.0f ? sy + 1 : sy) * SUBCUBE);
+        float hz = (float)((r->iz > 0.0f ? sz + 1 : sz) * SUBCUBE);
+        float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
+        float te = tx < ty ? tx : ty;
+        te = te < tz ? te : tz;
+        int ie = floor_clamped(te * inv_delta - JIT(r), i, ib);
+        const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
+        float lo = subcube_range[2 * sub], hi = subcube_range[2 * sub + 1];
+        if (BLEND == 1 ? hi <= r->best_d : lo >= r->best_d)
+            r->trav++;
+        else
+            project_subcube(r, sx, sy, sz, i, ie, delta, fp, brick_density, brick_gradient, brick_of);
+        i = ie + 1;
+    }
 }

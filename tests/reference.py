@@ -252,9 +252,49 @@ def _tf_lookup(table, d, g, density_range, gradient_range):
     return table[bd, bg]          # (M, 4)
 
 
+def pixel_jitter(px, py, seed):
+    """Per-pixel sample offset in [0, 1): the integer hash of the kernel's JITTER option, in uint32."""
+    px, py = np.asarray(px).astype(np.uint32), np.asarray(py).astype(np.uint32)
+    with np.errstate(over="ignore"):
+        h = (px * np.uint32(0x8da6b343)) ^ (py * np.uint32(0xd8163841)) ^ (np.uint32(seed) * np.uint32(0xcb1ab31f))
+        h ^= h >> np.uint32(16)
+        h *= np.uint32(0x7feb352d)
+        h ^= h >> np.uint32(15)
+        h *= np.uint32(0x846ca68b)
+        h ^= h >> np.uint32(16)
+    return (h >> np.uint32(8)).astype(np.float64) / 16777216.0
+
+
+def _cell_gradient(density, p_vox, spacing_zyx):
+    """Exact gradient (world units, columns x, y, z) of the trilinear interpolant inside the cell
+    that contains each point (the cell of floor(p), clamped like _trilinear)."""
+    nz, ny, nx = density.shape
+    n_xyz = np.array([nx, ny, nz])
+    p = np.clip(p_vox, 0.0, (n_xyz - 1).astype(np.float64))
+    c = np.clip(np.floor(p).astype(np.int64), 0, n_xyz - 2)
+    f = p - c
+    cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    v = {(a, b, e): density[cz + a, cy + b, cx + e] for a in (0, 1) for b in (0, 1) for e in (0, 1)}
+    # f(x,y,z) = sum v_abe wx wy wz; d/dx replaces wx by (+1 / -1)
+    wy = {0: 1 - fy, 1: fy}
+    wz = {0: 1 - fz, 1: fz}
+    wx = {0: 1 - fx, 1: fx}
+    gx = sum((v[(a, b, 1)] - v[(a, b, 0)]) * wy[b] * wz[a] for a in (0, 1) for b in (0, 1))
+    gy = sum((v[(a, 1, e)] - v[(a, 0, e)]) * wx[e] * wz[a] for a in (0, 1) for e in (0, 1))
+    gz = sum((v[(1, b, e)] - v[(0, b, e)]) * wx[e] * wy[b] for b in (0, 1) for e in (0, 1))
+    sz, sy, sx = _spacing(spacing_zyx)
+    return np.stack([gx / sx, gy / sy, gz / sz], axis=1)
+
+
 def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
-                 density_range, gradient_range, step, ert):
-    """Composite a chunk of rays.  Returns (M, 4) float64 RGBA."""
+                 density_range, gradient_range, step, ert, jit=None, blend="composite", shading=None):
+    """Composite (or project) a chunk of rays.  Returns (M, 4) float64 RGBA.
+
+    jit: per-ray sample offset (samples at (i + jit) * delta); blend: "composite", "mip" (first
+    maximum density along the ray, shown with its TF colour and uncorrected opacity) or "minip";
+    shading: None or dict(ambient, diffuse, specular, shininess): two-sided Blinn-Phong with a
+    headlight, normal = gradient of the trilinear interpolant."""
     m = origins.shape[0]
     sz, sy, sx = _spacing(spacing_zyx)
     scale_xyz = np.array([sx, sy, sz])
@@ -265,14 +305,17 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
     delta = float(step) * min(sx, sy, sz)
 
     t0, t1, hit = _slab(origins, dirs, box_lo, box_hi)
+    jit = np.zeros(m) if jit is None else np.asarray(jit, dtype=np.float64)
     i_first = np.zeros(m, dtype=np.int64)
     i_last = np.full(m, -1, dtype=np.int64)
-    i_first[hit] = np.ceil(t0[hit] / delta).astype(np.int64)
-    i_last[hit] = np.floor(t1[hit] / delta).astype(np.int64)
+    i_first[hit] = np.ceil(t0[hit] / delta - jit[hit]).astype(np.int64)
+    i_last[hit] = np.floor(t1[hit] / delta - jit[hit]).astype(np.int64)
     n_samples = np.maximum(i_last - i_first + 1, 0)
 
     C = np.zeros((m, 3), dtype=np.float64)
     A = np.zeros(m, dtype=np.float64)
+    best_d = np.full(m, -np.inf if blend == "mip" else np.inf)
+    best_g = np.zeros(m)
     active = n_samples > 0
     max_n = int(n_samples.max()) if m > 0 else 0
 
@@ -281,25 +324,45 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
         if not active.any():
             break
         idx = np.nonzero(active)[0]
-        t = (i_first[idx] + k) * delta
+        t = (i_first[idx] + k + jit[idx]) * delta
         p_world = origins[idx] + t[:, None] * dirs[idx]
         p_vox = p_world / scale_xyz[None, :]
         d, g = _trilinear([density, gradmag], p_vox)
+        if blend != "composite":
+            better = d > best_d[idx] if blend == "mip" else d < best_d[idx]
+            best_d[idx[better]] = d[better]
+            best_g[idx[better]] = g[better]
+            continue
         rgba = _tf_lookup(table, d, g, density_range, gradient_range)
         alpha = 1.0 - (1.0 - rgba[:, 3]) ** float(step)
         weight = (1.0 - A[idx]) * alpha
-        C[idx] += weight[:, None] * rgba[:, :3]
+        if shading is None:
+            C[idx] += weight[:, None] * rgba[:, :3]
+        else:
+            grad = _cell_gradient(density, p_vox, spacing_zyx)
+            norm = np.sqrt((grad * grad).sum(axis=1))
+            ndl = np.ones(idx.size)
+            lit_ok = norm * norm > 1e-20
+            ndl[lit_ok] = np.abs((grad[lit_ok] * -dirs[idx][lit_ok]).sum(axis=1)) / norm[lit_ok]
+            lit = shading["ambient"] + shading["diffuse"] * ndl
+            spec = shading["specular"] * ndl ** shading["shininess"]
+            C[idx] += weight[:, None] * (rgba[:, :3] * lit[:, None] + spec[:, None])
         A[idx] += weight
         # Early ray termination after this sample.
         done = A[idx] >= ert
         active[idx[done]] = False
 
+    if blend != "composite":
+        seen = np.isfinite(best_d)
+        rgba = _tf_lookup(table, best_d[seen], best_g[seen], density_range, gradient_range)
+        C[seen] = rgba[:, :3] * rgba[:, 3:4]
+        A[seen] = rgba[:, 3]
     return np.concatenate([C, A[:, None]], axis=1)
 
 
 def reference_render(data, spacing_zyx, table, density_range, gradient_range,
                      eye, target, up, fov_deg, width, height, step=0.5,
-                     ert=0.99):
+                     ert=0.99, jitter_seed=None, blend="composite", shading=None):
     """Render an (H, W, 4) float64 RGBA image (rgb premultiplied, A)."""
     density = np.asarray(data).astype(np.float64)
     if density.ndim != 3:
@@ -311,9 +374,12 @@ def reference_render(data, spacing_zyx, table, density_range, gradient_range,
     origins, dirs = camera_rays(eye, target, up, fov_deg, width, height)
 
     out = np.zeros((origins.shape[0], 4), dtype=np.float64)
+    pixel = np.arange(origins.shape[0])
+    jit = None if jitter_seed is None else pixel_jitter(pixel % int(width), pixel // int(width), jitter_seed)
     for start in range(0, origins.shape[0], CHUNK_RAYS):
         stop = min(start + CHUNK_RAYS, origins.shape[0])
         out[start:stop] = _render_rays(
             origins[start:stop], dirs[start:stop], density, gradmag,
-            spacing_zyx, table, density_range, gradient_range, step, ert)
+            spacing_zyx, table, density_range, gradient_range, step, ert,
+            None if jit is None else jit[start:stop], blend, shading)
     return out.reshape(int(height), int(width), 4)

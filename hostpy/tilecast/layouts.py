@@ -39,6 +39,12 @@ FRAME_DTYPE = np.dtype([
     ("ng", np.int32),
     ("size", np.int32, 3),           # vertices per axis x, y, z
     ("grid", np.int32, 3),           # subcubes per axis x, y, z
+    ("spacing", np.float32, 3),      # sx, sy, sz: voxel gradients -> world gradients for shading
+    ("ambient", np.float32),         # Blinn-Phong headlight weights (used when built with SHADING)
+    ("diffuse", np.float32),
+    ("specular", np.float32),
+    ("shininess", np.float32),
+    ("jitter_seed", np.int32),       # per-pixel ray start offsets (used when built with JITTER)
 ], align=True)
 
 # Per-work-item counters written at the end of Phase II (summed per work-group on the host).

@@ -39,15 +39,43 @@ def frame_memory_bytes(width, height, k):
     return width * height * 32 + tiles * 4 + tiles * max(k, 1) * 4 // 8
 
 
+BLEND_MODES = {"composite": 0, "mip": 1, "minip": 2}
+DEFAULT_SHADING = {"ambient": 0.3, "diffuse": 0.7, "specular": 0.2, "shininess": 20.0}
+
+
+def _shading_params(shading):
+    """None/False: off; True: DEFAULT_SHADING; a dict overriding some of its keys."""
+    if shading is None or shading is False:
+        return None
+    params = dict(DEFAULT_SHADING)
+    if isinstance(shading, dict):
+        unknown = set(shading) - set(params)
+        if unknown:
+            raise RenderOptionError(f"unknown shading parameter(s) {sorted(unknown)}; known: {sorted(params)}")
+        params.update(shading)
+    elif shading is not True:
+        raise RenderOptionError(f"shading must be None, True or a dict of {sorted(params)}, got {shading!r}")
+    for key, v in params.items():
+        v = _check_positive(f"shading {key}", v) if key == "shininess" else float(v)
+        if not (np.isfinite(v) and v >= 0):
+            raise RenderOptionError(f"shading {key} must be a number >= 0, got {v!r}")
+        params[key] = v
+    return params
+
+
 class Renderer:
     """Preprocesses `volume` once (or loads its cached index) and renders frames of it.
 
     k: list length bound of Phase I (0 = image-order ray casting with subcube-grid skipping);
     step: sample spacing in units of the smallest voxel spacing; ert: early-termination opacity;
-    epsilon: opacities <= epsilon count as transparent (0 keeps empty-space skipping exact)."""
+    epsilon: opacities <= epsilon count as transparent (0 keeps empty-space skipping exact);
+    blend: "composite" (front-to-back, the paper's), "mip" or "minip" (maximum / minimum intensity
+    projection: the TF colour and opacity of the extreme density along the ray, gradient there);
+    shading: None, True or a dict of DEFAULT_SHADING keys (Blinn-Phong headlight, composite only);
+    jitter: None or an integer seed: ray starts offset per pixel by a hash in [0, 1) samples."""
 
     def __init__(self, volume, k=70, subcube=4, step=0.5, ert=0.99, epsilon=0.0, device=None,
-                 cache=True, cache_dir=None):
+                 cache=True, cache_dir=None, blend="composite", shading=None, jitter=None):
         self.k = _check_int("k", k, 0)
         self.step = _check_positive("step", step)
         self.ert = float(ert)
@@ -56,28 +84,46 @@ class Renderer:
         self.epsilon = float(epsilon)
         if not 0.0 <= self.epsilon < 1.0:
             raise RenderOptionError(f"epsilon must lie in [0, 1), got {epsilon!r}")
+        if blend not in BLEND_MODES:
+            raise RenderOptionError(f"blend must be one of {sorted(BLEND_MODES)}, got {blend!r}")
+        self.blend = blend
+        self.shading = _shading_params(shading)
+        if self.shading is not None and blend != "composite":
+            raise RenderOptionError("shading applies to blend 'composite' only")
+        if jitter is not None and (isinstance(jitter, bool) or not isinstance(jitter, (int, np.integer))
+                                   or not 0 <= jitter < 2**31):
+            raise RenderOptionError(f"jitter must be None or an integer seed in [0, 2^31), got {jitter!r}")
+        self.jitter = None if jitter is None else int(jitter)
         self.volume = volume
         self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir)
         self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
-        defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
-                   "DENSITY_T": _C_TYPES[str(self.index.dtype)], "FINE": FINE}
-        self._kernel = self.rt.kernel("render.cl", "render", defines)
         idx = self.index
         self._bufs = {
             "brick_density": self.rt.to_device(idx.brick_density),
             "brick_gradient": self.rt.to_device(idx.brick_gradient),
             "brick_of": self.rt.to_device(idx.brick_of),
+            # density min/max per subcube, for the intensity projections' leaps
+            "subcube_range": self.rt.to_device(idx.bono_levels[-1][..., :2].astype(np.float32)),
         }
         self._tf_cache = (None, None)
         self.work_groups = self.rt.compute_units
 
+    def _kernel(self):
+        """The Phase II kernel built for this volume and the current blend/shading/jitter options."""
+        defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
+                   "DENSITY_T": _C_TYPES[str(self.index.dtype)], "FINE": FINE,
+                   "BLEND": BLEND_MODES[self.blend], "SHADING": int(self.shading is not None),
+                   "JITTER": int(self.jitter is not None)}
+        return self.rt.kernel("render.cl", "render", defines)
+
     def classification(self, tf):
         """Per-TF state (classes, masks, candidate blocks, classified table), kept for the last TF."""
-        key = (id(tf), tf.table.ctypes.data, self.epsilon, self.step)
+        key = (id(tf), tf.table.ctypes.data, self.epsilon, self.step, self.blend)
         if self._tf_cache[0] != key:
             cls = Classification(self.index, tf, self.epsilon)
-            bufs = {"mask": self.rt.to_device(cls.subcube_mask),
-                    "table": self.rt.to_device(tf.classified_table(self.step))}
+            # Projections show one sample's TF value: no opacity correction for the step.
+            table = tf.classified_table(self.step if self.blend == "composite" else 1.0)
+            bufs = {"mask": self.rt.to_device(cls.subcube_mask), "table": self.rt.to_device(table)}
             self._tf_cache = (key, (cls, bufs))
         return self._tf_cache[1]
 
@@ -94,7 +140,8 @@ class Renderer:
         t_start = time.perf_counter()
         cls, tf_bufs = self.classification(tf)
         t_phase1 = time.perf_counter()
-        lists = build_tile_lists(cls, camera, self.k)
+        k = self.k if self.blend == "composite" else 0    # projections walk the whole volume
+        lists = build_tile_lists(cls, camera, k)
 
         fine_x, fine_y = -(-w // FINE), -(-h // FINE)
         ztiles = zorder_tiles(fine_x, fine_y)
@@ -102,7 +149,7 @@ class Renderer:
         tasks = geometric_tasks(weights, self.work_groups)
         phase1_seconds = time.perf_counter() - t_phase1
 
-        fp = self._frame_params(tf, camera, lists, fine_x, fine_y, len(tasks))
+        fp = self._frame_params(tf, camera, lists, fine_x, fine_y, len(tasks), k)
         check_launch_inputs(self.index, cls, lists, ztiles, tasks)
         rt = self.rt
         image = np.empty((h, w, 4), np.float32)
@@ -110,23 +157,24 @@ class Renderer:
         counters = np.zeros((n_items, 5), np.uint64)
         owner = np.full(max(len(tasks), 1), -1, np.int32)
         bufs = [rt.to_device(fp), self._bufs["brick_density"], self._bufs["brick_gradient"],
-                self._bufs["brick_of"], tf_bufs["mask"], tf_bufs["table"],
+                self._bufs["brick_of"], tf_bufs["mask"], self._bufs["subcube_range"], tf_bufs["table"],
                 rt.to_device(lists.offsets), rt.to_device(lists.entries), rt.to_device(lists.blocks),
                 rt.to_device(ztiles), rt.to_device(tasks), rt.to_device(np.zeros(1, np.int32)),
                 rt.to_device(owner), rt.empty(image.nbytes), rt.empty(counters.nbytes)]
+        kernel = self._kernel()
         rt.finish()
         t_phase2 = time.perf_counter()
-        self._kernel(rt.queue, (n_items,), (FINE * FINE,), *bufs)
+        kernel(rt.queue, (n_items,), (FINE * FINE,), *bufs)
         rt.finish()
         phase2_seconds = time.perf_counter() - t_phase2
         rt.read(bufs[-2], image)
         rt.read(bufs[-1], counters)
-        rt.read(bufs[12], owner)
+        rt.read(bufs[13], owner)
         stats = self._stats(counters, owner, lists, tasks, phase1_seconds, phase2_seconds,
                             t_phase1 - t_start)
         return Frame(image, stats)
 
-    def _frame_params(self, tf, camera, lists, fine_x, fine_y, n_tasks):
+    def _frame_params(self, tf, camera, lists, fine_x, fine_y, n_tasks, k):
         idx = self.index
         sz, sy, sx = idx.spacing
         spacing_xyz = np.array([sx, sy, sz])
@@ -145,9 +193,13 @@ class Renderer:
         fp["width"], fp["height"] = camera.width, camera.height
         fp["tiles_x"] = lists.tiles_x
         fp["fine_x"], fp["n_fine"] = fine_x, fine_x * fine_y
-        fp["n_tasks"], fp["k"], fp["nd"], fp["ng"] = n_tasks, self.k, nd, ng
+        fp["n_tasks"], fp["k"], fp["nd"], fp["ng"] = n_tasks, k, nd, ng
         fp["size"] = idx.shape[::-1]
         fp["grid"] = idx.grid[::-1]
+        fp["spacing"] = spacing_xyz
+        for key, v in (self.shading or {}).items():
+            fp[key] = v
+        fp["jitter_seed"] = self.jitter or 0
         return fp
 
     def _stats(self, counters, owner, lists, tasks, phase1_s, phase2_s, classify_s):
