@@ -96,6 +96,10 @@ void render(__constant FrameParams* fp,
             int i_next = ceil_clamped(t0 * inv_delta - JIT(&r), 0, SAMPLE_LIMIT);
             int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta - JIT(&r), -1, SAMPLE_LIMIT) : -1;
             int done = i_next > i_last;
+            r.first_i = i_next;
+            r.prev_i = i_next - 2;      // nothing known yet
+            r.prev_d = 0.0f;
+            r.prev_g = 0.0f;
 #if BLEND != 0
             // Intensity projections see every sample: no lists, no early termination.
             if (!done) {
@@ -133,6 +137,13 @@ void render(__constant FrameParams* fp,
                     r.trav++;
                     continue;
                 }
+#if PREINT
+                if (ia > r.prev_i + 1 &&
+                    pi_leave(&r, r.prev_i + 1, i_last, delta, ert, fp, brick_density, brick_gradient, brick_of, table)) {
+                    done = 1;
+                    break;
+                }
+#endif
                 if (b->kind == BLOCK_SUBCUBE)
                     done = march_subcube(&r, b->lo[0] >> LOG2_SUBCUBE, b->lo[1] >> LOG2_SUBCUBE,
                                          b->lo[2] >> LOG2_SUBCUBE, ia, ib, delta, ert, fp, brick_density,
@@ -142,6 +153,12 @@ void render(__constant FrameParams* fp,
                                          brick_of, subcube_mask, table);
                 i_next = ib + 1;
             }
+#if PREINT
+            // A list that is not full ends the ray's visible part: close its last segment.
+            if (!done && e1 - e0 < fp->k)
+                done = pi_leave(&r, r.prev_i + 1, i_last, delta, ert, fp, brick_density, brick_gradient, brick_of,
+                                table);
+#endif
             comp_k += r.comp;
             trav_k += r.trav;
             r.comp = 0;

@@ -4,7 +4,8 @@
 // same for maximum/minimum intensity projection, and grid walks over subcubes that leap the ones
 // that cannot contribute. Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those
 // builtins are not inlined.
-// Build options: BLEND (0 composite, 1 maximum, 2 minimum intensity), SHADING (0/1), JITTER (0/1).
+// Build options: BLEND (0 composite, 1 maximum, 2 minimum intensity), SHADING (0/1), JITTER (0/1),
+// PREINT (0/1: composite pre-integrated segments between consecutive samples).
 #include "layout.h"
 
 #ifndef BLEND
@@ -15,6 +16,9 @@
 #endif
 #ifndef JITTER
 #define JITTER 0
+#endif
+#ifndef PREINT
+#define PREINT 0
 #endif
 
 // Sample i of a ray sits at t = (i + jitter) * delta; jitter is 0 unless built with JITTER.
@@ -52,6 +56,9 @@ typedef struct {
     float jit;               // ray start offset in [0, 1) samples (JITTER)
     float lx, ly, lz;        // towards the eye, world coordinates (SHADING headlight)
     float best_d, best_g;    // extreme density so far and its gradient (BLEND 1, 2)
+    int first_i;             // first sample of the ray (PREINT: no segment ends there)
+    int prev_i;              // last sample whose value is known, and its value (PREINT)
+    float prev_d, prev_g;
 } Ray;
 
 // Per-pixel offset in [0, 1): an integer hash, so jittered images are reproducible.
@@ -97,6 +104,83 @@ inline __global const float* tf_entry(float d, float g, __constant FrameParams* 
     return table + (((int)xd) * fp->ng + (int)xg) * 4;
 }
 
+#if PREINT
+// Density and gradient at sample i wherever it lies (the pre-integrated walks need the sample just
+// outside a skipped stretch).
+inline void value_at(Ray* r, int i, float delta, __constant FrameParams* fp,
+                     __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                     __global const int* brick_of, float* d, float* g)
+{
+    float t = ((float)i + JIT(r)) * delta;
+    float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+    float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
+    px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
+    py = py < 0.0f ? 0.0f : (py > my ? my : py);
+    pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
+    int cx = (int)px, cy = (int)py, cz = (int)pz;
+    cx = cx > fp->size[0] - 2 ? fp->size[0] - 2 : cx;
+    cy = cy > fp->size[1] - 2 ? fp->size[1] - 2 : cy;
+    cz = cz > fp->size[2] - 2 ? fp->size[2] - 2 : cz;
+    int sx = cx >> LOG2_SUBCUBE, sy = cy >> LOG2_SUBCUBE, sz = cz >> LOG2_SUBCUBE;
+    int brick = brick_of[(sz * fp->grid[1] + sy) * fp->grid[0] + sx];
+    if (brick < 0) {
+        *d = fp->background;
+        *g = 0.0f;
+        return;
+    }
+    float fx = px - (float)cx, fy = py - (float)cy, fz = pz - (float)cz;
+    int o = brick * BRICK_VERTS + (((cz & (SUBCUBE - 1)) * BRICK_SIDE + (cy & (SUBCUBE - 1))) * BRICK_SIDE
+                                   + (cx & (SUBCUBE - 1)));
+    __global const DENSITY_T* D = brick_density + o;
+    __global const float* G = brick_gradient + o;
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    *d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
+               (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
+    *g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+}
+
+// Composites the segment from the known previous sample to sample i with value (d, g), fetching
+// sample i-1 first when the walk skipped it. Returns 1 once the ray is opaque.
+inline int pi_sample(Ray* r, int i, float d, float g, float delta, float ert, __constant FrameParams* fp,
+                     __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                     __global const int* brick_of, __global const float* table)
+{
+    if (r->prev_i != i - 1 && i > r->first_i) {
+        value_at(r, i - 1, delta, fp, brick_density, brick_gradient, brick_of, &r->prev_d, &r->prev_g);
+        r->prev_i = i - 1;
+    }
+    int has_segment = r->prev_i == i - 1;
+    float df = r->prev_d, gm = 0.5f * (r->prev_g + g);
+    r->prev_i = i;
+    r->prev_d = d;
+    r->prev_g = g;
+    if (!has_segment)
+        return 0;
+    float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
+    float xf = (df - fp->density_lo) * fp->density_scale;
+    float xb = (d - fp->density_lo) * fp->density_scale;
+    float xg = (gm - fp->gradient_lo) * fp->gradient_scale;
+    xf = xf < 0.0f ? 0.0f : (xf > nd1 ? nd1 : xf);
+    xb = xb < 0.0f ? 0.0f : (xb > nd1 ? nd1 : xb);
+    xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
+    composite_entry(r, table + ((((int)xg) * fp->nd + (int)xf) * fp->nd + (int)xb) * 4);
+    r->comp++;
+    return r->ca >= ert;
+}
+
+// Before the walk skips from sample i on: the segment into the skipped stretch still counts.
+inline int pi_leave(Ray* r, int i, int i_last, float delta, float ert, __constant FrameParams* fp,
+                    __global const DENSITY_T* brick_density, __global const float* brick_gradient,
+                    __global const int* brick_of, __global const float* table)
+{
+    if (r->prev_i != i - 1 || i > i_last || i <= r->first_i)
+        return 0;
+    float d, g;
+    value_at(r, i, delta, fp, brick_density, brick_gradient, brick_of, &d, &g);
+    return pi_sample(r, i, d, g, delta, ert, fp, brick_density, brick_gradient, brick_of, table);
+}
+#endif
+
 // Samples ia..ib of the ray, all inside subcube (sx, sy, sz) up to rounding. Returns 1 once the
 // ray is opaque (A >= ert).
 inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta, float ert,
@@ -110,6 +194,11 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     const int brick = brick_of[sub];
     if (brick < 0) {
         // A background subcube the TF shows: every sample is (background, 0).
+#if PREINT
+        for (int i = ia; i <= ib; ++i)
+            if (pi_sample(r, i, fp->background, 0.0f, delta, ert, fp, brick_density, brick_gradient, brick_of, table))
+                return 1;
+#else
         __global const float* e = tf_entry(fp->background, 0.0f, fp, table);
         for (int i = ia; i <= ib; ++i) {
             composite_entry(r, e);
@@ -117,6 +206,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
             if (r->ca >= ert)
                 return 1;
         }
+#endif
         return 0;
     }
     const float lx = (float)(sx * SUBCUBE), ly = (float)(sy * SUBCUBE), lz = (float)(sz * SUBCUBE);
@@ -138,11 +228,14 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
         cx = cx > nx - 1 ? nx - 1 : cx;
         cy = cy > ny - 1 ? ny - 1 : cy;
         cz = cz > nz - 1 ? nz - 1 : cz;
+#if !PREINT
+        // (Pre-integration evaluates every sample of a visible subcube: a segment may cross leaves.)
         int leaf = ((cz >> 1) * HALF_SUBCUBE + (cy >> 1)) * HALF_SUBCUBE + (cx >> 1);
         if (!((mask >> leaf) & 1UL)) {
             r->trav++;
             continue;
         }
+#endif
         float fx = qx - (float)cx, fy = qy - (float)cy, fz = qz - (float)cz;
         int o = (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
         __global const DENSITY_T* D = D0 + o;
@@ -151,6 +244,11 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
         float v100 = (float)D[Z], v101 = (float)D[Z + 1], v110 = (float)D[Z + Y], v111 = (float)D[Z + Y + 1];
         float d = lerp3(v000, v001, v010, v011, v100, v101, v110, v111, fx, fy, fz);
         float g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+#if PREINT
+        if (pi_sample(r, i, d, g, delta, ert, fp, brick_density, brick_gradient, brick_of, table))
+            return 1;
+        continue;
+#endif
         __global const float* e = tf_entry(d, g, fp, table);
 #if SHADING
         // Normal: the exact gradient of the trilinear reconstruction in this cell (it reuses the
@@ -218,6 +316,10 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
         int ie = floor_clamped(te * inv_delta - JIT(r), i, ib);
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         if (subcube_mask[sub] == 0UL) {
+#if PREINT
+            if (pi_leave(r, i, ib, delta, ert, fp, brick_density, brick_gradient, brick_of, table))
+                return 1;
+#endif
             r->trav++;
         } else if (march_subcube(r, sx, sy, sz, i, ie, delta, ert, fp, brick_density, brick_gradient,
                                  brick_of, subcube_mask, table)) {

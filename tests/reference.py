@@ -288,13 +288,16 @@ def _cell_gradient(density, p_vox, spacing_zyx):
 
 
 def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
-                 density_range, gradient_range, step, ert, jit=None, blend="composite", shading=None):
+                 density_range, gradient_range, step, ert, jit=None, blend="composite", shading=None,
+                 preint=None):
     """Composite (or project) a chunk of rays.  Returns (M, 4) float64 RGBA.
 
     jit: per-ray sample offset (samples at (i + jit) * delta); blend: "composite", "mip" (first
     maximum density along the ray, shown with its TF colour and uncorrected opacity) or "minip";
     shading: None or dict(ambient, diffuse, specular, shininess): two-sided Blinn-Phong with a
-    headlight, normal = gradient of the trilinear interpolant."""
+    headlight, normal = gradient of the trilinear interpolant; preint: None or an (Ng, Nd, Nd, 4)
+    pre-integrated table: then every pair of consecutive samples (i-1, i) composites
+    preint[bin(mean gradient), bin(d_(i-1)), bin(d_i)] and the first sample alone adds nothing."""
     m = origins.shape[0]
     sz, sy, sx = _spacing(spacing_zyx)
     scale_xyz = np.array([sx, sy, sz])
@@ -316,6 +319,8 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
     A = np.zeros(m, dtype=np.float64)
     best_d = np.full(m, -np.inf if blend == "mip" else np.inf)
     best_g = np.zeros(m)
+    prev_d = np.zeros(m)
+    prev_g = np.zeros(m)
     active = n_samples > 0
     max_n = int(n_samples.max()) if m > 0 else 0
 
@@ -328,6 +333,22 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
         p_world = origins[idx] + t[:, None] * dirs[idx]
         p_vox = p_world / scale_xyz[None, :]
         d, g = _trilinear([density, gradmag], p_vox)
+        if preint is not None:
+            if k > 0:
+                ng_, nd_ = preint.shape[0], preint.shape[1]
+                dlo, dhi = (float(x) for x in density_range)
+                glo, ghi = (float(x) for x in gradient_range)
+                bf = np.clip(np.floor((prev_d[idx] - dlo) / (dhi - dlo) * nd_), 0, nd_ - 1).astype(np.int64)
+                bb = np.clip(np.floor((d - dlo) / (dhi - dlo) * nd_), 0, nd_ - 1).astype(np.int64)
+                gm = 0.5 * (prev_g[idx] + g)
+                bgm = np.clip(np.floor((gm - glo) / (ghi - glo) * ng_), 0, ng_ - 1).astype(np.int64)
+                e = preint[bgm, bf, bb].astype(np.float64)
+                w = 1.0 - A[idx]
+                C[idx] += w[:, None] * e[:, :3]
+                A[idx] += w * e[:, 3]
+                active[idx[A[idx] >= ert]] = False
+            prev_d[idx], prev_g[idx] = d, g
+            continue
         if blend != "composite":
             better = d > best_d[idx] if blend == "mip" else d < best_d[idx]
             best_d[idx[better]] = d[better]
@@ -362,7 +383,7 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
 
 def reference_render(data, spacing_zyx, table, density_range, gradient_range,
                      eye, target, up, fov_deg, width, height, step=0.5,
-                     ert=0.99, jitter_seed=None, blend="composite", shading=None):
+                     ert=0.99, jitter_seed=None, blend="composite", shading=None, preint=None):
     """Render an (H, W, 4) float64 RGBA image (rgb premultiplied, A)."""
     density = np.asarray(data).astype(np.float64)
     if density.ndim != 3:
@@ -381,5 +402,5 @@ def reference_render(data, spacing_zyx, table, density_range, gradient_range,
         out[start:stop] = _render_rays(
             origins[start:stop], dirs[start:stop], density, gradmag,
             spacing_zyx, table, density_range, gradient_range, step, ert,
-            None if jit is None else jit[start:stop], blend, shading)
+            None if jit is None else jit[start:stop], blend, shading, preint)
     return out.reshape(int(height), int(width), 4)

@@ -10,10 +10,18 @@ from .transfer import DIFFUSE, SEMI_TRANSPARENT, TRANSPARENT
 
 
 class Classification:
-    def __init__(self, index, tf, epsilon=0.0):
+    def __init__(self, index, tf, epsilon=0.0, density_only=False):
+        """density_only: classify by density alone, as if every block held every gradient magnitude
+        of the TF's range; pre-integration needs it, since it looks up a segment's mean gradient,
+        which may lie outside both end points' blocks."""
         self.index, self.tf, self.epsilon = index, tf, float(epsilon)
         dtable = tf.discrimination_table(self.epsilon)
-        classify = lambda mm: tf.classify(mm[..., 0], mm[..., 1], mm[..., 2], mm[..., 3], dtable)
+        if density_only:
+            g_lo, g_hi = tf.gradient_range
+            classify = lambda mm: tf.classify(mm[..., 0], mm[..., 1], np.full(mm.shape[:-1], g_lo),
+                                              np.full(mm.shape[:-1], g_hi), dtable)
+        else:
+            classify = lambda mm: tf.classify(mm[..., 0], mm[..., 1], mm[..., 2], mm[..., 3], dtable)
         bg = index.background
         bg_class = int(classify(np.array([bg, bg, 0.0, 0.0])))
         self.background_class = bg_class

@@ -12,6 +12,7 @@ from .errors import RenderOptionError, TilecastError
 from .frame import Frame
 from .layouts import COUNTER_FIELDS, FRAME_DTYPE
 from .phase1 import TILE, build_tile_lists
+from .preintegration import preintegrated_table
 from .preprocess import build_index
 from .tasks import geometric_tasks, zorder_tiles
 from .transfer import TransferFunction
@@ -72,10 +73,12 @@ class Renderer:
     blend: "composite" (front-to-back, the paper's), "mip" or "minip" (maximum / minimum intensity
     projection: the TF colour and opacity of the extreme density along the ray, gradient there);
     shading: None, True or a dict of DEFAULT_SHADING keys (Blinn-Phong headlight, composite only);
-    jitter: None or an integer seed: ray starts offset per pixel by a hash in [0, 1) samples."""
+    jitter: None or an integer seed: ray starts offset per pixel by a hash in [0, 1) samples;
+    preintegrated: composite pre-integrated segments between samples (preintegration.py) instead
+    of classifying each sample; empty-space skipping then classifies blocks by density alone."""
 
     def __init__(self, volume, k=70, subcube=4, step=0.5, ert=0.99, epsilon=0.0, device=None,
-                 cache=True, cache_dir=None, blend="composite", shading=None, jitter=None):
+                 cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False):
         self.k = _check_int("k", k, 0)
         self.step = _check_positive("step", step)
         self.ert = float(ert)
@@ -94,6 +97,9 @@ class Renderer:
                                    or not 0 <= jitter < 2**31):
             raise RenderOptionError(f"jitter must be None or an integer seed in [0, 2^31), got {jitter!r}")
         self.jitter = None if jitter is None else int(jitter)
+        self.preintegrated = bool(preintegrated)
+        if self.preintegrated and (blend != "composite" or self.shading is not None):
+            raise RenderOptionError("preintegrated applies to blend 'composite' without shading")
         self.volume = volume
         self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir)
         self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
@@ -113,16 +119,19 @@ class Renderer:
         defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
                    "DENSITY_T": _C_TYPES[str(self.index.dtype)], "FINE": FINE,
                    "BLEND": BLEND_MODES[self.blend], "SHADING": int(self.shading is not None),
-                   "JITTER": int(self.jitter is not None)}
+                   "JITTER": int(self.jitter is not None), "PREINT": int(self.preintegrated)}
         return self.rt.kernel("render.cl", "render", defines)
 
     def classification(self, tf):
         """Per-TF state (classes, masks, candidate blocks, classified table), kept for the last TF."""
-        key = (id(tf), tf.table.ctypes.data, self.epsilon, self.step, self.blend)
+        key = (id(tf), tf.table.ctypes.data, self.epsilon, self.step, self.blend, self.preintegrated)
         if self._tf_cache[0] != key:
-            cls = Classification(self.index, tf, self.epsilon)
-            # Projections show one sample's TF value: no opacity correction for the step.
-            table = tf.classified_table(self.step if self.blend == "composite" else 1.0)
+            cls = Classification(self.index, tf, self.epsilon, density_only=self.preintegrated)
+            if self.preintegrated:
+                table = preintegrated_table(tf, self.step)
+            else:
+                # Projections show one sample's TF value: no opacity correction for the step.
+                table = tf.classified_table(self.step if self.blend == "composite" else 1.0)
             bufs = {"mask": self.rt.to_device(cls.subcube_mask), "table": self.rt.to_device(table)}
             self._tf_cache = (key, (cls, bufs))
         return self._tf_cache[1]
