@@ -104,6 +104,74 @@ inline __global const float* tf_entry(float d, float g, __constant FrameParams* 
     return table + (((int)xd) * fp->ng + (int)xg) * 4;
 }
 
+// The cells of subcube (sx, sy, sz) inside the volume (a subcube at a far face may be partial).
+typedef struct {
+    float lx, ly, lz;        // lower corner, voxel coordinates
+    int nx, ny, nz;          // cells per axis
+} SubcubeBox;
+
+inline SubcubeBox subcube_box(int sx, int sy, int sz, __constant FrameParams* fp)
+{
+    SubcubeBox b;
+    b.lx = (float)(sx * SUBCUBE);
+    b.ly = (float)(sy * SUBCUBE);
+    b.lz = (float)(sz * SUBCUBE);
+    b.nx = (fp->size[0] - 1 - sx * SUBCUBE) < SUBCUBE ? fp->size[0] - 1 - sx * SUBCUBE : SUBCUBE;
+    b.ny = (fp->size[1] - 1 - sy * SUBCUBE) < SUBCUBE ? fp->size[1] - 1 - sy * SUBCUBE : SUBCUBE;
+    b.nz = (fp->size[2] - 1 - sz * SUBCUBE) < SUBCUBE ? fp->size[2] - 1 - sz * SUBCUBE : SUBCUBE;
+    return b;
+}
+
+// Cell (inside the subcube) and position in the cell of sample i, which lies in the subcube's box up
+// to rounding: clamping keeps every read inside the brick.
+inline void cell_of_sample(Ray* r, SubcubeBox b, int i, float delta, int* cx, int* cy, int* cz,
+                           float* fx, float* fy, float* fz)
+{
+    float t = ((float)i + JIT(r)) * delta;
+    float qx = r->ox + t * r->dx - b.lx, qy = r->oy + t * r->dy - b.ly, qz = r->oz + t * r->dz - b.lz;
+    float fnx = (float)b.nx, fny = (float)b.ny, fnz = (float)b.nz;
+    qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
+    qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
+    qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
+    int x = (int)qx, y = (int)qy, z = (int)qz;
+    x = x > b.nx - 1 ? b.nx - 1 : x;
+    y = y > b.ny - 1 ? b.ny - 1 : y;
+    z = z > b.nz - 1 ? b.nz - 1 : z;
+    *cx = x;
+    *cy = y;
+    *cz = z;
+    *fx = qx - (float)x;
+    *fy = qy - (float)y;
+    *fz = qz - (float)z;
+}
+
+// The subcube holding sample i (clamped into the grid) and the last sample, at most ib, before the
+// ray leaves its box through the nearest far face.
+inline int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_delta, __constant FrameParams* fp,
+                             int* sx, int* sy, int* sz)
+{
+    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+    float t = ((float)i + JIT(r)) * delta;
+    float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
+    px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
+    py = py < 0.0f ? 0.0f : (py > my ? my : py);
+    pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
+    int x = (int)px >> LOG2_SUBCUBE, y = (int)py >> LOG2_SUBCUBE, z = (int)pz >> LOG2_SUBCUBE;
+    x = x > fp->grid[0] - 1 ? fp->grid[0] - 1 : x;
+    y = y > fp->grid[1] - 1 ? fp->grid[1] - 1 : y;
+    z = z > fp->grid[2] - 1 ? fp->grid[2] - 1 : z;
+    float hx = (float)((r->ix > 0.0f ? x + 1 : x) * SUBCUBE);
+    float hy = (float)((r->iy > 0.0f ? y + 1 : y) * SUBCUBE);
+    float hz = (float)((r->iz > 0.0f ? z + 1 : z) * SUBCUBE);
+    float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
+    float te = tx < ty ? tx : ty;
+    te = te < tz ? te : tz;
+    *sx = x;
+    *sy = y;
+    *sz = z;
+    return floor_clamped(te * inv_delta - JIT(r), i, ib);
+}
+
 #if PREINT
 // Density and gradient at sample i wherever it lies (the pre-integrated walks need the sample just
 // outside a skipped stretch).
@@ -209,25 +277,14 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
 #endif
         return 0;
     }
-    const float lx = (float)(sx * SUBCUBE), ly = (float)(sy * SUBCUBE), lz = (float)(sz * SUBCUBE);
-    // Cells of this subcube inside the volume: a subcube at the far faces may be partial.
-    const int nx = (fp->size[0] - 1 - sx * SUBCUBE) < SUBCUBE ? fp->size[0] - 1 - sx * SUBCUBE : SUBCUBE;
-    const int ny = (fp->size[1] - 1 - sy * SUBCUBE) < SUBCUBE ? fp->size[1] - 1 - sy * SUBCUBE : SUBCUBE;
-    const int nz = (fp->size[2] - 1 - sz * SUBCUBE) < SUBCUBE ? fp->size[2] - 1 - sz * SUBCUBE : SUBCUBE;
-    const float fnx = (float)nx, fny = (float)ny, fnz = (float)nz;
+    const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + brick * BRICK_VERTS;
     __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
-        float t = ((float)i + JIT(r)) * delta;
-        float qx = r->ox + t * r->dx - lx, qy = r->oy + t * r->dy - ly, qz = r->oz + t * r->dz - lz;
-        qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
-        qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
-        qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
-        int cx = (int)qx, cy = (int)qy, cz = (int)qz;
-        cx = cx > nx - 1 ? nx - 1 : cx;
-        cy = cy > ny - 1 ? ny - 1 : cy;
-        cz = cz > nz - 1 ? nz - 1 : cz;
+        int cx, cy, cz;
+        float fx, fy, fz;
+        cell_of_sample(r, box, i, delta, &cx, &cy, &cz, &fx, &fy, &fz);
 #if !PREINT
         // (Pre-integration evaluates every sample of a visible subcube: a segment may cross leaves.)
         int leaf = ((cz >> 1) * HALF_SUBCUBE + (cy >> 1)) * HALF_SUBCUBE + (cx >> 1);
@@ -236,7 +293,6 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
             continue;
         }
 #endif
-        float fx = qx - (float)cx, fy = qy - (float)cy, fz = qz - (float)cz;
         int o = (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
         __global const DENSITY_T* D = D0 + o;
         __global const float* G = G0 + o;
@@ -293,27 +349,10 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
                          __global const int* brick_of, __global const ulong* subcube_mask,
                          __global const float* table)
 {
-    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
-    const int gx1 = fp->grid[0] - 1, gy1 = fp->grid[1] - 1, gz1 = fp->grid[2] - 1;
     int i = ia;
     while (i <= ib) {
-        float t = ((float)i + JIT(r)) * delta;
-        float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
-        px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
-        py = py < 0.0f ? 0.0f : (py > my ? my : py);
-        pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
-        int sx = (int)px >> LOG2_SUBCUBE, sy = (int)py >> LOG2_SUBCUBE, sz = (int)pz >> LOG2_SUBCUBE;
-        sx = sx > gx1 ? gx1 : sx;
-        sy = sy > gy1 ? gy1 : sy;
-        sz = sz > gz1 ? gz1 : sz;
-        // Last sample inside this subcube's box: exit through the nearest far face.
-        float hx = (float)((r->ix > 0.0f ? sx + 1 : sx) * SUBCUBE);
-        float hy = (float)((r->iy > 0.0f ? sy + 1 : sy) * SUBCUBE);
-        float hz = (float)((r->iz > 0.0f ? sz + 1 : sz) * SUBCUBE);
-        float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
-        float te = tx < ty ? tx : ty;
-        te = te < tz ? te : tz;
-        int ie = floor_clamped(te * inv_delta - JIT(r), i, ib);
+        int sx, sy, sz;
+        int ie = subcube_of_sample(r, i, ib, delta, inv_delta, fp, &sx, &sy, &sz);
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         if (subcube_mask[sub] == 0UL) {
 #if PREINT
@@ -348,25 +387,14 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
         r->comp += ib - ia + 1;
         return;
     }
-    const float lx = (float)(sx * SUBCUBE), ly = (float)(sy * SUBCUBE), lz = (float)(sz * SUBCUBE);
-    const int nx = (fp->size[0] - 1 - sx * SUBCUBE) < SUBCUBE ? fp->size[0] - 1 - sx * SUBCUBE : SUBCUBE;
-    const int ny = (fp->size[1] - 1 - sy * SUBCUBE) < SUBCUBE ? fp->size[1] - 1 - sy * SUBCUBE : SUBCUBE;
-    const int nz = (fp->size[2] - 1 - sz * SUBCUBE) < SUBCUBE ? fp->size[2] - 1 - sz * SUBCUBE : SUBCUBE;
-    const float fnx = (float)nx, fny = (float)ny, fnz = (float)nz;
+    const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + brick * BRICK_VERTS;
     __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
-        float t = ((float)i + JIT(r)) * delta;
-        float qx = r->ox + t * r->dx - lx, qy = r->oy + t * r->dy - ly, qz = r->oz + t * r->dz - lz;
-        qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
-        qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
-        qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
-        int cx = (int)qx, cy = (int)qy, cz = (int)qz;
-        cx = cx > nx - 1 ? nx - 1 : cx;
-        cy = cy > ny - 1 ? ny - 1 : cy;
-        cz = cz > nz - 1 ? nz - 1 : cz;
-        float fx = qx - (float)cx, fy = qy - (float)cy, fz = qz - (float)cz;
+        int cx, cy, cz;
+        float fx, fy, fz;
+        cell_of_sample(r, box, i, delta, &cx, &cy, &cz, &fx, &fy, &fz);
         __global const DENSITY_T* D = D0 + (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
         float d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
                         (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
@@ -385,26 +413,10 @@ inline void project_walk(Ray* r, int ia, int ib, float delta, float inv_delta, _
                          __global const DENSITY_T* brick_density, __global const float* brick_gradient,
                          __global const int* brick_of, __global const float* subcube_range)
 {
-    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
-    const int gx1 = fp->grid[0] - 1, gy1 = fp->grid[1] - 1, gz1 = fp->grid[2] - 1;
     int i = ia;
     while (i <= ib) {
-        float t = ((float)i + JIT(r)) * delta;
-        float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
-        px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
-        py = py < 0.0f ? 0.0f : (py > my ? my : py);
-        pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
-        int sx = (int)px >> LOG2_SUBCUBE, sy = (int)py >> LOG2_SUBCUBE, sz = (int)pz >> LOG2_SUBCUBE;
-        sx = sx > gx1 ? gx1 : sx;
-        sy = sy > gy1 ? gy1 : sy;
-        sz = sz > gz1 ? gz1 : sz;
-        float hx = (float)((r->ix > 0.0f ? sx + 1 : sx) * SUBCUBE);
-        float hy = (float)((r->iy > 0.0f ? sy + 1 : sy) * SUBCUBE);
-        float hz = (float)((r->iz > 0.0f ? sz + 1 : sz) * SUBCUBE);
-        float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
-        float te = tx < ty ? tx : ty;
-        te = te < tz ? te : tz;
-        int ie = floor_clamped(te * inv_delta - JIT(r), i, ib);
+        int sx, sy, sz;
+        int ie = subcube_of_sample(r, i, ib, delta, inv_delta, fp, &sx, &sy, &sz);
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         float lo = subcube_range[2 * sub], hi = subcube_range[2 * sub + 1];
         if (BLEND == 1 ? hi <= r->best_d : lo >= r->best_d)
