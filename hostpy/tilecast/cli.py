@@ -37,14 +37,25 @@ def _load(args):
     return load(args.volume, background=args.background)
 
 
+def _tf_for(args, index):
+    """--tf FILE, else the automatic TF of --auto-tf (default: boundary emphasis)."""
+    from .transfer import TransferFunction, auto_transfer_function
+    if args.tf:
+        return TransferFunction.from_json(args.tf)
+    return auto_transfer_function(index, getattr(args, "auto_tf", None) or "boundary")
+
+
 def cmd_render(args):
     from .camera import Camera
+    from .frame import check_save_options
     from .render import Renderer
-    from .transfer import TransferFunction, default_transfer_function
+    from .transfer import TransferFunction
 
     out = check_output_path(args.output)
-    if out.suffix.lower() != ".png":
-        raise RenderOptionError(f"output {out} must be a .png file")
+    bits = 16 if args.bits16 else 8
+    _, background = check_save_options(out, args.background_color, args.alpha, bits)
+    if args.tf and args.auto_tf:
+        raise RenderOptionError("--tf and --auto-tf exclude each other")
     if args.stats:
         check_output_path(args.stats)
     vol = _load(args)
@@ -56,14 +67,14 @@ def cmd_render(args):
     renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
                         device=args.device, cache=not args.no_cache)
     if tf is None:
-        tf = default_transfer_function(renderer.index)
+        tf = _tf_for(args, renderer.index)
     frame = renderer.render(tf, cam)
     if args.stats:
         stats = dict(frame.stats, volume=str(args.volume), width=width, height=height, view=[zen, azi],
                      distance=args.distance, device=renderer.rt.describe(),
                      preprocess_seconds=renderer.index.preprocess_seconds, index=renderer.index.sizes())
         atomic_write(args.stats, lambda f: f.write(json.dumps(stats, indent=1).encode()))
-    frame.save(out)
+    frame.save(out, background=background, alpha=args.alpha, bits=bits)
     s = frame.stats
     print(f"{out}: {width}x{height}, Phase I {s['phase1_seconds'] * 1e3:.1f} ms, Phase II "
           f"{s['phase2_seconds'] * 1e3:.1f} ms, {s['compositions']} compositions, ESL {s['esl_efficiency']:.1%}")
@@ -97,31 +108,30 @@ def cmd_info(args):
 
 
 def cmd_histogram(args):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-
+    from .histplot import histogram_figure
     from .preprocess import build_index
+
     out = check_output_path(args.output)
     if out.suffix.lower() != ".png":
         raise RenderOptionError(f"output {out} must be a .png file")
+    if args.tf and args.no_tf:
+        raise RenderOptionError("--tf and --no-tf exclude each other")
+    if args.no_tf and args.auto_tf:
+        raise RenderOptionError("--auto-tf and --no-tf exclude each other")
+    if args.tf and args.auto_tf:
+        raise RenderOptionError("--tf and --auto-tf exclude each other")
+    if args.tf:                                       # a bad TF fails before the volume is read
+        from .transfer import TransferFunction
+        TransferFunction.from_json(args.tf)
     vol = _load(args)
     idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache)
-    (d0, d1), (g0, g1) = idx.hist_density_range, idx.hist_gradient_range
-    fig, ax = plt.subplots(figsize=(6, 5), dpi=120)
-    hist = idx.histogram.T.astype(float)
-    im = ax.imshow(np.where(hist > 0, hist, np.nan), origin="lower", aspect="auto", extent=(d0, d1, g0, g1),
-                   norm=LogNorm(vmin=1, vmax=max(hist.max(), 1)), cmap="magma", interpolation="nearest")
-    ax.set_facecolor("black")
-    ax.set_xlabel("density")
-    ax.set_ylabel("gradient magnitude (data units / world unit)")
-    ax.set_title(f"{vol.name}: vertices per bin (log)")
-    fig.colorbar(im, ax=ax)
-    fig.tight_layout()
+    tf = None if args.no_tf else _tf_for(args, idx)
+    fig = histogram_figure(idx, tf, title=f"{vol.name}: vertices per bin (log)")
+    import matplotlib.pyplot as plt
     atomic_write(out, lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
-    print(f"{out}: 2-D histogram {idx.histogram.shape[0]}x{idx.histogram.shape[1]} bins")
+    print(f"{out}: 2-D histogram {idx.histogram.shape[0]}x{idx.histogram.shape[1]} bins"
+          + ("" if tf is None else f", transfer function {tf.name} overlaid"))
 
 
 def build_parser():
@@ -137,8 +147,17 @@ def build_parser():
 
     r = sub.add_parser("render", help="render an image")
     volume_args(r)
-    r.add_argument("-o", "--output", required=True, help="output PNG")
+    r.add_argument("-o", "--output", required=True,
+                   help="output .png (8-bit RGB unless --alpha / --16bit) or .npy (the float32 (H, W, 4) "
+                        "premultiplied image)")
     r.add_argument("--tf", help="transfer function JSON (default: derived from the 2-D histogram)")
+    r.add_argument("--auto-tf", choices=("boundary", "ramp"), default=None,
+                   help="method of the automatic TF used without --tf (default boundary)")
+    r.add_argument("--background-color", default=None, metavar="R,G,B",
+                   help="composite over this colour, R,G,B in [0, 1] or #rrggbb (default black)")
+    r.add_argument("--alpha", action="store_true",
+                   help="write an RGBA PNG (straight, un-premultiplied colour) instead of RGB over a background")
+    r.add_argument("--16bit", dest="bits16", action="store_true", help="write a 16-bit PNG")
     r.add_argument("--view", type=_view, default=(45.0, 102.0), help="ZENITH,AZIMUTH in degrees (default 45,102)")
     r.add_argument("--distance", default="far", help="far, close or a distance in world units (default far)")
     r.add_argument("--size", type=_size, default=(512, 512), help="N or WxH pixels (default 512)")
@@ -155,9 +174,14 @@ def build_parser():
     i.add_argument("--json", action="store_true", help="print JSON")
     i.set_defaults(func=cmd_info)
 
-    h = sub.add_parser("histogram", help="2-D histogram (density x gradient magnitude), log scale")
+    h = sub.add_parser("histogram", help="2-D histogram (density x gradient magnitude), log scale, with a TF overlaid")
     volume_args(h)
     h.add_argument("-o", "--output", required=True, help="output PNG")
+    h.add_argument("--tf", help="transfer function JSON to overlay (default: the automatic TF that "
+                                "`tilecast render` would use)")
+    h.add_argument("--auto-tf", choices=("boundary", "ramp"), default=None,
+                   help="overlay this automatic TF instead (default boundary)")
+    h.add_argument("--no-tf", action="store_true", help="the histogram alone, no TF overlay")
     h.set_defaults(func=cmd_histogram)
 
     sub.add_parser("bench", help="the paper's benchmark tables (tilecast bench --help)", add_help=False)

@@ -114,11 +114,13 @@ class Runtime:
             self._programs[key] = kern
         return kern
 
-    def to_device(self, array):
+    def to_device(self, array, writable=False):
+        """A device copy of array; read-only for kernels unless writable."""
         a = np.ascontiguousarray(array)
         if a.nbytes == 0:
             a = np.zeros(1, a.dtype)  # OpenCL refuses zero-sized buffers
-        return cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+        access = mf.READ_WRITE if writable else mf.READ_ONLY
+        return cl.Buffer(self.ctx, access | mf.COPY_HOST_PTR, hostbuf=a)
 
     def empty(self, nbytes):
         return cl.Buffer(self.ctx, mf.READ_WRITE, size=max(int(nbytes), 1))

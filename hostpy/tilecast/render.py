@@ -168,8 +168,8 @@ class Renderer:
         bufs = [rt.to_device(fp), self._bufs["brick_density"], self._bufs["brick_gradient"],
                 self._bufs["brick_of"], tf_bufs["mask"], self._bufs["subcube_range"], tf_bufs["table"],
                 rt.to_device(lists.offsets), rt.to_device(lists.entries), rt.to_device(lists.blocks),
-                rt.to_device(ztiles), rt.to_device(tasks), rt.to_device(np.zeros(1, np.int32)),
-                rt.to_device(owner), rt.empty(image.nbytes), rt.empty(counters.nbytes)]
+                rt.to_device(ztiles), rt.to_device(tasks), rt.to_device(np.zeros(1, np.int32), writable=True),
+                rt.to_device(owner, writable=True), rt.empty(image.nbytes), rt.empty(counters.nbytes)]
         kernel = self._kernel()
         rt.finish()
         t_phase2 = time.perf_counter()

@@ -2,7 +2,6 @@
 discrimination table D of Wang & JaJa section 3.2 that empty-space skipping is built on."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -50,40 +49,24 @@ class TransferFunction:
         return cls(rgba, density_range, gradient_range, name=name)
 
     @classmethod
+    def from_spec(cls, spec, name="tf", base_dir="."):
+        """From a specification dict in the JSON format of `from_json` (tilecast.tfspec)."""
+        from .tfspec import build_table
+        table, drange, grange = build_table(spec, name=name, base_dir=base_dir)
+        return cls(table, drange, grange, name=name)
+
+    @classmethod
     def from_json(cls, path):
-        """JSON file: {"density_range": [lo, hi], "gradient_range": [lo, hi], and one of
-        "table": nested (Nd, Ng, 4) list, "table_file": path of a .npy table (relative to the JSON),
-        "points": [[density, r, g, b, a], ...] piecewise-linear 1-D over density,
-        optional "gradient_ramp": [g0, g1] multiplying opacity by a 0->1 ramp over gradient}."""
+        """JSON file: {"density_range": [lo, hi], "gradient_range": [lo, hi], and one kind:
+        "table": nested (Nd, Ng, 4) list; "table_file": path of a .npy table (relative to the JSON);
+        "points": [[density, r, g, b, a], ...] piecewise-linear 1-D over density, or "opacity":
+        [[density, a], ...] with "color": [[density, r, g, b], ...] or "colormap": a matplotlib name,
+        either with optional "gradient_ramp": [g0, g1] multiplying opacity by a 0->1 ramp over gradient;
+        "widgets": [box / triangle / gaussian, ...] in (density, gradient) with "blend": max | sum}.
+        Optional "bins": [Nd, Ng]. The full format: README.md, "Transfer functions", and tilecast.tfspec."""
+        from .tfspec import read_spec
         path = Path(path)
-        try:
-            spec = json.loads(path.read_text())
-        except OSError as e:
-            raise TransferFunctionError(f"{path}: cannot read transfer function file ({e.strerror})") from None
-        except json.JSONDecodeError as e:
-            raise TransferFunctionError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
-        if not isinstance(spec, dict):
-            raise TransferFunctionError(f"{path}: top level must be a JSON object")
-        for field in ("density_range", "gradient_range"):
-            if field not in spec:
-                raise TransferFunctionError(f"{path}: missing field '{field}'")
-        name = str(path)
-        if "table" in spec:
-            table = np.asarray(spec["table"], dtype=np.float64)
-        elif "table_file" in spec:
-            tpath = path.parent / spec["table_file"]
-            try:
-                table = np.load(tpath)
-            except (OSError, ValueError) as e:
-                raise TransferFunctionError(f"{path}: cannot load table_file {tpath}: {e}") from None
-        elif "points" in spec:
-            table = piecewise_table(spec["points"], spec["density_range"], spec.get("bins", 256), name)
-            if "gradient_ramp" in spec:
-                table = gradient_ramp(table, spec["gradient_range"], spec["gradient_ramp"],
-                                      spec.get("gradient_bins", 64), name)
-        else:
-            raise TransferFunctionError(f"{path}: needs one of the fields 'table', 'table_file' or 'points'")
-        return cls(table, spec["density_range"], spec["gradient_range"], name=name)
+        return cls.from_spec(read_spec(path), name=str(path), base_dir=path.parent)
 
     @property
     def shape(self):
@@ -112,6 +95,10 @@ class TransferFunction:
 
     def gradient_bins(self, values, guard=0.0):
         return _bins(values, self.gradient_range, self.table.shape[1], guard)
+
+    def lookup(self, density, gradient):
+        """RGBA (..., 4) of the bins that (density, gradient) fall in: the kernel's nearest-bin look-up."""
+        return self.table[self.density_bins(density), self.gradient_bins(gradient)]
 
     def classify(self, dmin, dmax, gmin, gmax, dtable=None, epsilon=0.0):
         """Class of each block from its (density, gradient) min/max box by four look-ups of D:
@@ -159,43 +146,19 @@ def gradient_ramp(table, gradient_range, ramp, gbins=64, name="tf"):
     return out
 
 
+def auto_transfer_function(index, method="boundary", bins=(256, 64)):
+    """A transfer function derived from a VolumeIndex's 2-D histogram (density x gradient magnitude):
+    method "boundary" (Kindlmann-Durkin-style boundary emphasis: opacity on the arches of the
+    histogram, where gradient magnitude is high for its density) or "ramp" (the earlier default:
+    opacity rising with density, boosted by gradient). Deterministic; see tilecast.autotf."""
+    from .autotf import auto_transfer_function as auto
+    return auto(index, method=method, bins=bins)
+
+
 def default_transfer_function(index, name="default"):
-    """A TF that shows a volume's structure without tuning: opacity rises over the densities that
-    are not background (between robust percentiles of the non-background histogram) and is
-    boosted on high gradient magnitude (boundaries); colour runs from a dark red through orange to
-    near white with density, a bone/flesh ramp that reads on CT, MRI and simulations alike."""
-    hist = index.histogram.astype(np.float64)           # (density bins, gradient bins)
-    d_edges, g_edges = index.histogram_edges
-    d_centres = 0.5 * (d_edges[:-1] + d_edges[1:])
-    g_centres = 0.5 * (g_edges[:-1] + g_edges[1:])
-    dens_hist = hist.sum(1)
-    bg_bin = min(max(int(np.floor((index.background - d_edges[0]) / (d_edges[1] - d_edges[0]))), 0), len(dens_hist) - 1)
-    # The background and the dominant peak (air, empty space) are what a viewer wants to see through.
-    fg = dens_hist.copy()
-    fg[bg_bin] = 0
-    peak = int(np.argmax(fg))
-    if fg.sum() == 0:
-        fg = dens_hist.copy()
-    cdf = np.cumsum(fg) / max(fg.sum(), 1)
-    lo_d = d_centres[min(np.searchsorted(cdf, 0.02), len(cdf) - 1)]
-    hi_d = d_centres[min(np.searchsorted(cdf, 0.999), len(cdf) - 1)]
-    if fg[peak] > 0.25 * fg.sum():  # a big soft-tissue or air peak: start the ramp just above it
-        lo_d = max(lo_d, d_centres[peak] + 0.5 * (d_edges[1] - d_edges[0]))
-    if hi_d <= lo_d:
-        lo_d, hi_d = d_edges[0], d_edges[-1]
-    gcdf = np.cumsum(hist.sum(0)) / max(hist.sum(), 1)
-    g90 = max(g_centres[min(np.searchsorted(gcdf, 0.90), len(gcdf) - 1)], g_edges[1])
-    nd, ng = 256, 64
-    d_range = (float(d_edges[0]), float(d_edges[-1]))
-    g_range = (float(g_edges[0]), float(g_edges[-1]))
-    dc = d_range[0] + (np.arange(nd) + 0.5) * (d_range[1] - d_range[0]) / nd
-    gc = g_range[0] + (np.arange(ng) + 0.5) * (g_range[1] - g_range[0]) / ng
-    x = np.clip((dc - lo_d) / (hi_d - lo_d), 0.0, 1.0)
-    opacity_d = np.where(dc > lo_d, 0.04 + 0.5 * x ** 1.5, 0.0)
-    boost = 0.35 + 0.65 * np.clip(gc / g90, 0.0, 1.0)
-    table = np.empty((nd, ng, 4))
-    table[..., 3] = np.clip(opacity_d[:, None] * boost[None, :], 0, 1)
-    table[..., 0] = (0.55 + 0.45 * x)[:, None]
-    table[..., 1] = (0.15 + 0.8 * x ** 1.2)[:, None]
-    table[..., 2] = (0.08 + 0.8 * x ** 2.5)[:, None]
-    return TransferFunction(table, d_range, g_range, name=name)
+    """What `tilecast render` uses without --tf: the automatic boundary-emphasis TF of the volume's
+    2-D histogram (auto_transfer_function(index, "boundary")), which shows the material boundaries
+    of CT, MRI and simulation volumes without the fog of their noisy homogeneous regions."""
+    tf = auto_transfer_function(index, "boundary")
+    tf.name = name
+    return tf
