@@ -144,3 +144,23 @@ def test_image_too_large_for_memory(vol_json, tmp_path, capsys, monkeypatch):
     code, cap = run(["render", vol_json, "-o", tmp_path / "o.png", "--no-cache", "--size", "2048"], capsys)
     assert code == 2 and "2048x2048" in cap.err and "GiB" in cap.err
     assert not (tmp_path / "o.png").exists()
+
+
+@pytest.mark.parametrize("opts", [["--blend", "mip"], ["--blend", "minip"], ["--shading"],
+                                  ["--shading", "ambient=0.1,specular=0.6"], ["--jitter", "4", "--step", "2"],
+                                  ["--preintegrated", "--step", "2"]])
+def test_render_modes(opts, vol_json, tmp_path, capsys):
+    code, cap = run(["render", vol_json, "-o", tmp_path / "m.png", "--size", "32", "--no-cache", *opts], capsys)
+    assert code == 0, cap.err
+    assert np.asarray(Image.open(tmp_path / "m.png")).max() > 0
+
+
+@pytest.mark.parametrize("opts,needle", [
+    (["--shading", "gloss=3"], "gloss"),
+    (["--shading", "ambient"], "KEY=VALUE"),
+    (["--blend", "mip", "--shading"], "composite"),
+    (["--preintegrated", "--blend", "mip"], "preintegrated"),
+])
+def test_bad_mode_options(opts, needle, vol_json, tmp_path, capsys):
+    code, cap = run(["render", vol_json, "-o", tmp_path / "m.png", "--no-cache", *opts], capsys)
+    assert code == 2 and needle in cap.err and not (tmp_path / "m.png").exists()

@@ -4,13 +4,15 @@ from .camera import Camera
 from .errors import (CameraError, DeviceError, RenderOptionError, TilecastError, TransferFunctionError,
                      VolumeDataError, VolumeFileError)
 from .io import load
-from .preprocess import build_index
 from .frame import Frame
+from .preprocess import build_index
 from .render import Renderer
-from .transfer import TransferFunction, default_transfer_function
+from .transfer import (TransferFunction, auto_transfer_function, default_transfer_function,
+                       grey_ramp_transfer_function)
 from .volume import Volume
 
 __version__ = "0.1.0"
 __all__ = ["Camera", "Frame", "Renderer", "TransferFunction", "Volume", "load", "build_index",
-           "default_transfer_function", "TilecastError", "VolumeFileError", "VolumeDataError",
-           "TransferFunctionError", "CameraError", "RenderOptionError", "DeviceError"]
+           "default_transfer_function", "auto_transfer_function", "grey_ramp_transfer_function",
+           "TilecastError", "VolumeFileError", "VolumeDataError", "TransferFunctionError", "CameraError",
+           "RenderOptionError", "DeviceError"]

@@ -45,6 +45,25 @@ def _tf_for(args, index):
     return auto_transfer_function(index, getattr(args, "auto_tf", None) or "boundary")
 
 
+def _shading_arg(text):
+    """--shading: absent (off), bare (defaults), or KEY=V,... over ambient, diffuse, specular, shininess."""
+    if text is None:
+        return None
+    if text == "on":
+        return True
+    out = {}
+    for part in text.split(","):
+        key, sep, value = part.partition("=")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise RenderOptionError(f"--shading wants KEY=VALUE pairs (ambient, diffuse, specular, shininess), "
+                                    f"got {part!r}") from None
+        if not sep:
+            raise RenderOptionError(f"--shading wants KEY=VALUE pairs, got {part!r}")
+    return out
+
+
 def cmd_render(args):
     from .camera import Camera
     from .frame import check_save_options
@@ -65,9 +84,14 @@ def cmd_render(args):
     cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
                             fov=args.fov)
     renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
-                        device=args.device, cache=not args.no_cache)
+                        device=args.device, cache=not args.no_cache, blend=args.blend,
+                        shading=_shading_arg(args.shading), jitter=args.jitter, preintegrated=args.preintegrated)
     if tf is None:
-        tf = _tf_for(args, renderer.index)
+        if args.blend != "composite" and not args.auto_tf:
+            from .transfer import grey_ramp_transfer_function
+            tf = grey_ramp_transfer_function(renderer.index)
+        else:
+            tf = _tf_for(args, renderer.index)
     frame = renderer.render(tf, cam)
     if args.stats:
         stats = dict(frame.stats, volume=str(args.volume), width=width, height=height, view=[zen, azi],
@@ -167,6 +191,15 @@ def build_parser():
     r.add_argument("--ert", type=float, default=0.99, help="early ray termination opacity (default 0.99)")
     r.add_argument("--device", default=None, help="OpenCL device: substring of its name or P:D (default: PoCL CPU)")
     r.add_argument("--stats", help="write frame counters and timings to this JSON file")
+    r.add_argument("--blend", choices=("composite", "mip", "minip"), default="composite",
+                   help="compositing (default), maximum or minimum intensity projection "
+                        "(projections default to a grey ramp TF)")
+    r.add_argument("--shading", nargs="?", const="on", default=None, metavar="KEY=V,...",
+                   help="Blinn-Phong headlight shading; optional ambient=,diffuse=,specular=,shininess=")
+    r.add_argument("--jitter", type=int, default=None, metavar="SEED",
+                   help="offset ray starts per pixel by a seeded hash (removes wood-grain at coarse steps)")
+    r.add_argument("--preintegrated", action="store_true",
+                   help="pre-integrated classification (fewer artifacts at coarse --step)")
     r.set_defaults(func=cmd_render)
 
     i = sub.add_parser("info", help="volume and index facts")

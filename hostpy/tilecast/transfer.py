@@ -162,3 +162,14 @@ def default_transfer_function(index, name="default"):
     tf = auto_transfer_function(index, "boundary")
     tf.name = name
     return tf
+
+
+def grey_ramp_transfer_function(index, name="grey ramp"):
+    """Grey level and opacity rising linearly over the data range: the usual picture of a maximum or
+    minimum intensity projection (an X-ray-like image), where a boundary-emphasis TF would be dark
+    because gradients vanish at the extreme values."""
+    lo, hi = index.hist_density_range
+    x = (np.arange(256) + 0.5) / 256
+    table = np.stack([x, x, x, x], axis=-1)[:, None, :]
+    return TransferFunction(table, (lo, hi), index.hist_gradient_range, name=name)
+
