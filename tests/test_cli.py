@@ -152,7 +152,9 @@ def test_image_too_large_for_memory(vol_json, tmp_path, capsys, monkeypatch):
 def test_render_modes(opts, vol_json, tmp_path, capsys):
     code, cap = run(["render", vol_json, "-o", tmp_path / "m.png", "--size", "32", "--no-cache", *opts], capsys)
     assert code == 0, cap.err
-    assert np.asarray(Image.open(tmp_path / "m.png")).max() > 0
+    img = np.asarray(Image.open(tmp_path / "m.png"))
+    # every ray of this volume meets zeros, so its minimum intensity projection is black
+    assert (img.max() == 0) if "minip" in opts else (img.max() > 0)
 
 
 @pytest.mark.parametrize("opts,needle", [
