@@ -196,8 +196,8 @@ class Renderer:
         fp["ert"] = self.ert
         (dlo, dhi), (glo, ghi) = tf.density_range, tf.gradient_range
         nd, ng = tf.shape
-        fp["density_lo"], fp["density_scale"] = dlo, nd / (dhi - dlo)
-        fp["gradient_lo"], fp["gradient_scale"] = glo, ng / (ghi - glo)
+        fp["density_lo"], fp["density_scale"] = dlo, _scale_rounded_up(nd / (dhi - dlo))
+        fp["gradient_lo"], fp["gradient_scale"] = glo, _scale_rounded_up(ng / (ghi - glo))
         fp["background"] = idx.background
         fp["width"], fp["height"] = camera.width, camera.height
         fp["tiles_x"] = lists.tiles_x
@@ -232,6 +232,14 @@ class Renderer:
             "skipped_blocks": int(lists.skipped_blocks),
             "tiles": int(counts.size),
         }
+
+
+def _scale_rounded_up(scale):
+    """Bins per unit as the float32 at or above the exact value: the kernel bins (v - lo) * scale, and
+    a scale rounded down would drop a value lying exactly on a bin boundary (piecewise-constant data
+    puts whole rays there) into the bin below, where floor((v - lo) / (hi - lo) * n) does not."""
+    s32 = np.float32(scale)
+    return np.nextafter(s32, np.float32(np.inf)) if float(s32) < scale else s32
 
 
 def check_launch_inputs(index, cls, lists, ztiles, tasks):

@@ -1,0 +1,186 @@
+"""Determinism: the same inputs give bit-identical images whatever the number of compute units and
+whatever order the work-groups take the tasks in.
+
+* test_compute_units_bit_identical: one subprocess per PoCL thread count (POCL_MAX_PTHREAD_COUNT =
+  1, 2, 3, 4; the device then reports that many compute units, tilecast launches that many
+  persistent work-groups and cuts the geometric task sequence for them) renders the same scenes and
+  writes the images as .npy into tmp_path; all must be np.array_equal.
+* test_repeated_renders_bit_identical: in this process, renders of the same frame repeated (with as
+  many work-groups as the device has; the atomic task counter hands tasks out in whatever order the
+  threads come) are bit-identical; the task owners are recorded to show the order did vary.
+* test_k0_vs_k70: k = 0 (image order through the subcube grid only) against k = 70 (the tile
+  lists) and k = 5 (lists, then the beyond-k continuation): bit-identical is expected; anything up
+  to 1e-4 (the tolerance of test_images.test_k_does_not_change_pixels) is accepted, and the actual
+  largest difference goes to the terminal summary.
+
+Run as a script (`python tests/test_determinism.py OUT_DIR`), this module renders the fixed scenes
+into OUT_DIR/<scene>.npy plus OUT_DIR/info.json (device, work-groups, task owners); that is what the
+subprocesses do.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+if str(TESTS) not in sys.path:
+    sys.path.insert(0, str(TESTS))
+
+THREAD_COUNTS = (1, 2, 3, 4)
+K_TOL = 1e-4
+
+# (scene id, volume, TF, view, k, ert, width, height): odd image sizes (partial fine tiles) and k = 5
+# (lists and the beyond-k walk both run); the view inside the volume as well.
+SCENES = [
+    ("shell-1d-close-k5", "shell", "1d", "z45_a102_close", 5, 0.99, 61, 47),
+    ("aniso-band-inside-k70", "aniso", "gradient_band", "inside", 70, 1.0, 40, 56),
+    ("odd-1d-far-k0", "odd", "1d", "z75_a12_far", 0, 0.99, 48, 33),
+]
+
+
+def render_scenes(device=None):
+    """{scene id: rgba}, and info (device description, work-groups, task owners per scene)."""
+    import scenes
+    import tilecast as tc
+
+    renderers, images, owners = {}, {}, {}
+    for sid, vol_name, tf_name, view, k, ert, w, h in SCENES:
+        if vol_name not in renderers:
+            renderers[vol_name] = tc.Renderer(scenes.volume(vol_name), k=k, ert=ert, step=0.5, cache=False,
+                                              device=device)
+        r = renderers[vol_name]
+        r.k, r.ert = k, ert
+        tf = scenes.transfer_function(r.volume, tf_name)
+        frame = r.render(tf, scenes.camera(r.volume, view, w, h))
+        images[sid] = frame.rgba.copy()
+        owners[sid] = frame.stats["task_owner"]
+    any_r = next(iter(renderers.values()))
+    info = {"device": any_r.rt.describe(), "work_groups": any_r.work_groups, "task_owner": owners}
+    return images, info
+
+
+def _main(out_dir):
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    images, info = render_scenes(os.environ.get("PYOPENCL_TEST") or None)
+    for sid, img in images.items():
+        np.save(out / f"{sid}.npy", img)
+    (out / "info.json").write_text(json.dumps(info))
+    return 0
+
+
+# --------------------------------------------------------------------------- tests
+
+def _render_in_subprocess(threads, out_dir, tmp_path):
+    env = dict(os.environ)
+    env["POCL_MAX_PTHREAD_COUNT"] = str(threads)
+    env["TILECAST_CACHE_DIR"] = str(tmp_path / "cache")
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), str(out_dir)],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, (f"render with POCL_MAX_PTHREAD_COUNT={threads} failed (rc {proc.returncode}):\n"
+                                  f"{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}")
+    info = json.loads((out_dir / "info.json").read_text())
+    images = {sid: np.load(out_dir / f"{sid}.npy") for sid, *_ in SCENES}
+    return images, info
+
+
+def _first_difference(a, b):
+    diff = a != b
+    where = tuple(int(x) for x in np.argwhere(diff)[0])
+    return (f"{int(diff.sum())} of {diff.size} values differ, largest by {float(np.abs(a - b).max()):.3g}; "
+            f"first at (row, col, channel) {where}: {a[where]!r} vs {b[where]!r}")
+
+
+def test_compute_units_bit_identical(tmp_path):
+    from conftest import record_count
+
+    runs = {}
+    for n in THREAD_COUNTS:
+        runs[n] = _render_in_subprocess(n, tmp_path / f"threads{n}", tmp_path)
+    for n, (_, info) in runs.items():
+        if "pocl" in json.dumps(info["device"]).lower():
+            assert info["work_groups"] == n, (
+                f"POCL_MAX_PTHREAD_COUNT={n} gave {info['work_groups']} work-groups on {info['device']}: "
+                "the thread-count variable did not reach the device, so this test would compare nothing")
+    base_n = THREAD_COUNTS[0]
+    base, _ = runs[base_n]
+    for n in THREAD_COUNTS[1:]:
+        images, info = runs[n]
+        for sid, *_ in SCENES:
+            assert images[sid].shape == base[sid].shape and images[sid].dtype == np.float32
+            assert np.isfinite(images[sid]).all(), f"{sid}: non-finite pixels with {n} compute units"
+            assert np.array_equal(images[sid], base[sid]), (
+                f"{sid}: {n} compute units vs {base_n}: images not bit-identical: "
+                f"{_first_difference(images[sid], base[sid])}")
+            if len(set(info["task_owner"][sid])) > 1:
+                record_count("determinism: scenes whose tasks were spread over several work-groups",
+                             f"{sid}@{n}cu")
+    assert any(base[sid].any() for sid, *_ in SCENES), "every determinism scene is black: it tests nothing"
+
+
+@pytest.fixture(scope="module")
+def direct_renders():
+    """The scenes rendered 4 times in this process (fresh Renderers the first time, reused after)."""
+    import scenes
+    import tilecast as tc
+    from conftest import device_spec
+
+    renderers = {}
+    runs = []
+    for rep in range(4):
+        images, owners = {}, {}
+        for sid, vol_name, tf_name, view, k, ert, w, h in SCENES:
+            if vol_name not in renderers:
+                renderers[vol_name] = tc.Renderer(scenes.volume(vol_name), k=k, ert=ert, step=0.5,
+                                                  cache=False, device=device_spec())
+            r = renderers[vol_name]
+            r.k, r.ert = k, ert
+            frame = r.render(scenes.transfer_function(r.volume, tf_name), scenes.camera(r.volume, view, w, h))
+            images[sid], owners[sid] = frame.rgba.copy(), tuple(frame.stats["task_owner"])
+        runs.append((images, owners))
+    return renderers, runs
+
+
+def test_repeated_renders_bit_identical(direct_renders):
+    from conftest import record_count
+
+    _, runs = direct_renders
+    base, base_owners = runs[0]
+    for rep, (images, owners) in enumerate(runs[1:], 1):
+        for sid, *_ in SCENES:
+            assert np.array_equal(images[sid], base[sid]), (
+                f"{sid}: repeat {rep} differs from the first render: {_first_difference(images[sid], base[sid])}")
+            if owners[sid] != base_owners[sid]:
+                record_count("determinism: repeats whose task order (task -> work-group) differed", f"{sid}#{rep}")
+
+
+def test_k0_vs_k70(direct_renders):
+    import scenes
+    from conftest import record_error
+
+    renderers, _ = direct_renders
+    worst_any = 0.0
+    for sid, vol_name, tf_name, view, _, ert, w, h in SCENES:
+        r = renderers[vol_name]
+        tf = scenes.transfer_function(r.volume, tf_name)
+        cam = scenes.camera(r.volume, view, w, h)
+        r.ert = ert
+        imgs = {}
+        for k in (0, 5, 70):
+            r.k = k
+            imgs[k] = r.render(tf, cam).rgba.copy()
+        for k in (5, 70):
+            diff = float(np.abs(imgs[k].astype(np.float64) - imgs[0]).max())
+            worst_any = max(worst_any, diff)
+            record_error(f"determinism: k={k} vs k=0 (0 = bit-identical; tol {K_TOL:g})", diff, sid)
+            assert diff <= K_TOL, f"{sid}: k={k} vs k=0 differ by {diff:.3g} > {K_TOL:g}"
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1]))
