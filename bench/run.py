@@ -29,6 +29,8 @@ def parse_args(argv):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--device", default=None)
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
+    p.add_argument("--vtk-peer", action="store_true",
+                   help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
     return p.parse_args(argv)
 
 
@@ -70,6 +72,16 @@ def main(argv=None):
                     print(f"{vol.name} {size}² {dist} k={k}: "
                           f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps "
                           f"({time.perf_counter() - t:.0f} s)")
+        if args.vtk_peer:
+            from . import vtk_peer
+            if vtk_peer.vtk_available():
+                stf = vtk_peer.separable_tf(vol, index=idx, step=renderer.step)
+                entry["vtk_peer"] = [vtk_peer.compare(vol, VIEWS, size, repeats=args.repeats,
+                                                      threads=rt.compute_units, distance=dist, renderer=renderer,
+                                                      stf=stf, k=args.k, image_dir=out)
+                                     for size in sizes for dist in distances]
+            else:
+                print("skipping the VTK peer: vtk is not installed (pip install vtk)")
         if args.sweep:
             size = sizes[-1]
             for k in [int(v) for v in args.sweep.split(",")]:

@@ -80,6 +80,11 @@ def report(results):
                      f"{mean_over_views(s['views'], ('counters', 'esl_efficiency')):.1%}"] for s in e["sweep"]]
             parts.append(f"## k sweep: {e['name']} {e['sweep'][0]['size']}² {e['sweep'][0]['distance']}\n\n"
                          + _table(["k", "frame s", "Phase I s", "beyond %", "ESL"], rows))
+    peer = [r for e in results["datasets"] for r in e.get("vtk_peer", [])]
+    if peer:
+        from .vtk_peer import markdown_table
+        parts.append("## Peer: VTK vtkFixedPointVolumeRayCastMapper (same views, size, step, separable TF)\n\n"
+                     + markdown_table(peer))
     return "\n\n".join(parts) + "\n"
 
 

@@ -16,27 +16,29 @@ What makes the comparison fair (each point mirrors a line of README.md's convent
   minimum and maximum pinned to 1, auto-adjust off). VTK's image is bottom-up and is flipped.
 - Sampling: sample distance 0.5 x smallest spacing (tilecast's step 0.5), trilinear
   interpolation, no shading, ScalarOpacityUnitDistance = smallest spacing, so VTK's opacity
-  correction exponent (SampleDistance / UnitDistance) equals tilecast's step. Both start rays
-  where they enter the box (tilecast on a global sample grid, VTK at the entry point: a sub-step
-  shift) and stop at opacity 0.99 (tilecast) / about 0.992 (VTK).
+  correction exponent (SampleDistance / UnitDistance) equals tilecast's step. tilecast samples
+  at multiples of the step from the eye, VTK from the ray's entry into the box (a sub-step shift);
+  rays stop at opacity 0.99 (tilecast) / about 0.992 (VTK).
 - Transfer function (`separable_tf`): VTK's per-sample opacity is
   corrected_scalar_opacity(d) x gradient_opacity(g) -- the gradient factor multiplies *after* the
   opacity correction (vtkFixedPointVolumeRayCastCompositeGOHelper) -- with colour(d). tilecast's
   table is built so that its own correction 1-(1-a)^step lands on exactly that product:
   a_tc(d, g) = 1 - (1 - c(d) * go(g))^(1/step), c(d) = 1 - (1 - a_s(d))^step. The table's bins are
-  VTK's table entries: one density bin per integer value for integer data (VTK rounds the
-  interpolated value to its table index; tilecast's bins are centred on the integers), and 256
-  gradient bins matching VTK's 8-bit gradient magnitudes.
+  VTK's table entries: one density bin per integer value for integer data, and 256 gradient bins
+  matching VTK's 8-bit gradient magnitudes. VTK's fixed-point trilinear interpolation adds 0x7fff
+  before its final shift, i.e. takes the *ceiling* of the interpolated value as table index, so
+  tilecast's bin i covers (value i-1, value i] (with nearest-centred bins instead, VTK's images
+  came out 3 % brighter and the mean |difference| doubled).
 - Gradient units: VTK's gradient magnitude is per *average* voxel spacing (central differences
   divided by spacing/avg spacing), quantized to 8 bits over [0, range/4] and clamped there; tilecast's
   is per world unit (README). `gradient_points` are given in tilecast's units and multiplied by the
   average spacing for VTK; tilecast's gradient bins are VTK's 256 levels, its last bin takes what VTK
   clamps. Remaining differences are at the volume border (VTK's one-sided differences are half of
   tilecast's, and VTK's 1-component path also halves z differences at its thread slab seams) and
-  the 8-bit quantization. To keep these second-order, the default gradient opacity is the gentle
-  ramp of tilecast's default TF (0.35 at g = 0 rising linearly to 1 at the 90th gradient
-  percentile); `gradient="none"` makes it constant 1 (exact in both; VTK then takes its faster
-  no-gradient path, so report which one a ratio used).
+  the 8-bit quantization. To keep these second-order, the default gradient opacity is a gentle
+  ramp (0.35 at |grad| = 0 rising linearly to 1 at the 90th percentile of |grad|, `ramp_points`);
+  `gradient="none"` makes it constant 1 (exact in both; VTK then takes its faster no-gradient
+  path, so report which one a ratio used).
 """
 from __future__ import annotations
 
@@ -55,6 +57,7 @@ from tilecast.atomic import atomic_write
 
 DIFF_GAIN = 4.0          # |difference| panel of save_side_by_side is shown x4 (clipped)
 VTK_MAX_TABLE = 4096     # tilecast density bins at most (VTK uses up to 32768 for wide ranges)
+CEIL_GUARD = 1e-3        # bins shifted by this fraction so that exact table values (constant regions) hit their own bin
 
 
 # --------------------------------------------------------------------------- VTK import
@@ -96,7 +99,9 @@ def vtk_version():
 
 def _table_axes(volume):
     """VTK's scalar table: n entries at values lo + i*(hi-lo)/(n-1) (integers for integer data with a
-    range under 32768). Returns (sample values, tilecast density_range) with bins centred on them."""
+    range under 32768), indexed by the *ceiling* of the interpolated value (its fixed-point
+    interpolation adds 0x7fff before the final shift). Returns (sample values, tilecast
+    density_range) with bin i covering (value i-1, value i], so tilecast's floor look-up is VTK's ceil."""
     lo, hi = volume.value_range
     if hi <= lo:
         hi = lo + 1.0
@@ -106,18 +111,19 @@ def _table_axes(volume):
         n = 32768
     n = min(n, VTK_MAX_TABLE)
     values = np.linspace(lo, hi, n)
-    half = 0.5 * (hi - lo) / (n - 1)
-    return values, (lo - half, hi + half)
+    w = (hi - lo) / (n - 1)
+    return values, (lo - w + CEIL_GUARD * w, hi + CEIL_GUARD * w)
 
 
 def _gradient_axis(volume):
     """VTK's 256 gradient levels in tilecast's units (data per world unit): level i is
-    i * (range/4)/255 per average spacing. Returns (level values, tilecast gradient_range)."""
+    i * (range/4)/255 per average spacing, indexed (like densities) by the ceiling of the
+    interpolated level. Returns (level values, tilecast gradient_range), bin i = (level i-1, level i]."""
     lo, hi = volume.value_range
     rng = (hi - lo) if hi > lo else 1.0
     avg = float(np.mean(volume.spacing))
     q = 0.25 * rng / 255.0 / avg
-    return np.arange(256) * q, (-0.5 * q, 255.5 * q)
+    return np.arange(256) * q, (-q + CEIL_GUARD * q, 255 * q + CEIL_GUARD * q)
 
 
 def _interp(points, x):
@@ -183,37 +189,62 @@ def tilecast_table(volume, scalar_points, gradient_points, color_points, step=0.
     return tc.TransferFunction.from_table(table, density_range=drange, gradient_range=grange, name="vtk-separable")
 
 
+def ramp_points(index):
+    """Separable TF points from a volume index's 2-D histogram (density x gradient magnitude), fixed
+    here so that the comparison does not move when tilecast's default TF does (this is the ramp TF
+    that was tilecast's default when the peer was written): opacity 0 up to the 2nd percentile of
+    the non-background densities (or just above a dominant peak), then 0.04 + 0.5 x^1.5 up to the
+    99.9th; gradient factor 0.35 at |grad| = 0 rising linearly to 1 at the 90th percentile of |grad|;
+    colour dark red -> orange -> near white with density. Returns (scalar_points, gradient_points
+    in data units per world unit, color_points, g90)."""
+    hist = index.histogram.astype(np.float64)
+    d_edges, g_edges = index.histogram_edges
+    d_centres = 0.5 * (d_edges[:-1] + d_edges[1:])
+    g_centres = 0.5 * (g_edges[:-1] + g_edges[1:])
+    dens = hist.sum(1)
+    bg_bin = min(max(int(np.floor((index.background - d_edges[0]) / (d_edges[1] - d_edges[0]))), 0), len(dens) - 1)
+    fg = dens.copy()
+    fg[bg_bin] = 0
+    peak = int(np.argmax(fg))
+    if fg.sum() == 0:
+        fg = dens.copy()
+    cdf = np.cumsum(fg) / max(fg.sum(), 1)
+    lo_d = d_centres[min(np.searchsorted(cdf, 0.02), len(cdf) - 1)]
+    hi_d = d_centres[min(np.searchsorted(cdf, 0.999), len(cdf) - 1)]
+    if fg[peak] > 0.25 * fg.sum():
+        lo_d = max(lo_d, d_centres[peak] + 0.5 * (d_edges[1] - d_edges[0]))
+    if hi_d <= lo_d:
+        lo_d, hi_d = d_edges[0], d_edges[-1]
+    gcdf = np.cumsum(hist.sum(0)) / max(hist.sum(), 1)
+    g90 = float(max(g_centres[min(np.searchsorted(gcdf, 0.90), len(gcdf) - 1)], g_edges[1]))
+    dc = np.linspace(d_edges[0], d_edges[-1], 257)
+    x = np.clip((dc - lo_d) / (hi_d - lo_d), 0.0, 1.0)
+    op = np.where(dc > lo_d, 0.04 + 0.5 * x ** 1.5, 0.0)
+    scalar_points = [(float(d), float(a)) for d, a in zip(dc, op)]
+    color_points = [(float(d), float(0.55 + 0.45 * t), float(0.15 + 0.8 * t ** 1.2), float(0.08 + 0.8 * t ** 2.5))
+                    for d, t in zip(dc, x)]
+    gradient_points = [(0.0, 0.35), (g90, 1.0)]
+    return scalar_points, gradient_points, color_points, g90
+
+
 def separable_tf(volume, gradient="ramp", index=None, step=0.5):
-    """The comparison TF for `volume`: tilecast's default TF (deterministic, from the 2-D histogram)
-    factored into density opacity x gradient boost and colour(density), which it is by construction.
-    gradient="ramp" keeps its gentle gradient boost (0.35 -> 1 up to the 90th percentile);
-    "none" drops it (constant 1). Returns a SeparableTF for both renderers."""
+    """The comparison TF for `volume` (see ramp_points), for both renderers (a SeparableTF).
+    gradient="ramp" keeps its gentle gradient factor (0.35 -> 1 up to the 90th percentile of |grad|,
+    wide enough that VTK's 8-bit gradient levels and border differences matter little);
+    "none" makes it constant 1 (exact in both)."""
     import tilecast as tc
     if gradient not in ("ramp", "none"):
         raise ValueError(f"gradient must be 'ramp' or 'none', got {gradient!r}")
     if index is None:
         index = tc.build_index(volume)
-    base = tc.default_transfer_function(index)
-    A = base.table[..., 3].astype(np.float64)
-    op_d = A.max(axis=1)
-    dstar = int(np.argmax(op_d))
-    boost = A[dstar] / op_d[dstar] if op_d[dstar] > 0 else np.ones(A.shape[1])
-    resid = float(np.abs(A - op_d[:, None] * boost[None, :]).max())
-    if resid > 1e-4:  # not exactly separable (the default TF changed): best rank-1 fit
-        u, s, vt = np.linalg.svd(A)
-        op_d, boost = np.abs(u[:, 0]) * s[0] * np.abs(vt[0]).max(), np.abs(vt[0]) / np.abs(vt[0]).max()
-    nd, ng = base.shape
-    (d0, d1), (g0, g1) = base.density_range, base.gradient_range
-    dc = d0 + (np.arange(nd) + 0.5) * (d1 - d0) / nd
-    gc = g0 + (np.arange(ng) + 0.5) * (g1 - g0) / ng
-    scalar_points = [(float(d), float(a)) for d, a in zip(dc, np.clip(op_d, 0, 1))]
-    color_points = [(float(d), *map(float, c)) for d, c in zip(dc, base.table[:, -1, :3])]
-    gradient_points = None if gradient == "none" else [(float(g), float(b)) for g, b in zip(gc, np.clip(boost, 0, 1))]
+    scalar_points, gradient_points, color_points, g90 = ramp_points(index)
+    if gradient == "none":
+        gradient_points = None
     tf = tilecast_table(volume, scalar_points, gradient_points, color_points, step)
     gvals, _ = _gradient_axis(volume)
-    notes = {"gradient": gradient, "factorization_residual": resid,
-             "gradient_boost_min": float(boost.min()), "gradient_boost_full_at": float(gc[np.argmax(boost >= 1 - 1e-9)]),
-             "vtk_gradient_clamp_world": float(gvals[-1]), "density_bins": tf.shape[0], "gradient_bins": tf.shape[1]}
+    notes = {"gradient": gradient, "gradient_factor": "none" if gradient_points is None else "0.35 -> 1 over [0, g90]",
+             "g90_world": g90, "vtk_gradient_clamp_world": float(gvals[-1]),
+             "density_bins": tf.shape[0], "gradient_bins": tf.shape[1]}
     return SeparableTF(scalar_points, gradient_points, color_points, tf, step, float(np.mean(volume.spacing)), notes)
 
 
@@ -238,7 +269,7 @@ class VtkPeer:
         arr = v["numpy_to_vtk"](self._data, deep=0)
         arr.SetName("density")
         img.GetPointData().SetScalars(arr)
-        self.image = img
+        self.image_data = img
 
         avg = float(np.mean(volume.spacing))
         ctf, sof, gof = vtk_functions(scalar_points, gradient_points, color_points, avg)
@@ -320,27 +351,31 @@ class VtkPeer:
         near = max(float(depth.min()) * 0.99, far * 1e-3)
         cam.SetClippingRange(near, far)
 
-    def render(self, camera, repeats=1, warmup=1):
-        """(rgb float (H, W, 3) in [0, 1], top row first; wall seconds per timed frame; CPU seconds
-        per timed frame; VTK's own TimeToDraw per timed frame)."""
-        self.set_camera(camera)
-        for _ in range(warmup):
-            self.window.Render()
-        wall, cpu, draw = [], [], []
-        for _ in range(max(1, repeats)):
-            c0, t0 = os.times(), time.perf_counter()
-            self.window.Render()
-            self.window.WaitForCompletion()
-            t1, c1 = time.perf_counter(), os.times()
-            wall.append(t1 - t0)
-            cpu.append((c1.user - c0.user) + (c1.system - c0.system))
-            draw.append(self.mapper.GetTimeToDraw())
+    def frame(self):
+        """Render one frame from the current camera: (wall seconds, process CPU seconds, VTK's TimeToDraw)."""
+        c0, t0 = os.times(), time.perf_counter()
+        self.window.Render()
+        self.window.WaitForCompletion()
+        t1, c1 = time.perf_counter(), os.times()
+        return t1 - t0, (c1.user - c0.user) + (c1.system - c0.system), self.mapper.GetTimeToDraw()
+
+    def image(self):
+        """The last frame as rgb float (H, W, 3) in [0, 1], top row first."""
         self._grab.Modified()
         self._grab.Update()
         out = self._grab.GetOutput()
         w, h = out.GetDimensions()[:2]
         rgb = self._v["vtk_to_numpy"](out.GetPointData().GetScalars()).reshape(h, w, -1)[::-1, :, :3]
-        return rgb.astype(np.float32) / 255.0, wall, cpu, draw
+        return rgb.astype(np.float32) / 255.0
+
+    def render(self, camera, repeats=1, warmup=1):
+        """(rgb float (H, W, 3) in [0, 1], top row first; wall seconds per timed frame; CPU seconds
+        per timed frame; VTK's own TimeToDraw per timed frame), warm-up frames excluded."""
+        self.set_camera(camera)
+        for _ in range(warmup):
+            self.frame()
+        wall, cpu, draw = zip(*[self.frame() for _ in range(max(1, repeats))])
+        return self.image(), list(wall), list(cpu), list(draw)
 
     def close(self):
         self.window.Finalize()
@@ -409,7 +444,8 @@ def _median(xs):
 def compare(volume, views, size, repeats=3, threads=None, distance="far", gradient="ramp", renderer=None,
             stf=None, k=70, image_dir=None, warmup=1, log=None):
     """Render each (zenith, azimuth) view at size x size with tilecast (tc.Renderer(volume, k=70)) and
-    VTK, same TF (separable_tf), interleaved per view; warm-up frames excluded, medians over repeats.
+    VTK, same TF (separable_tf), frames alternating between the two; warm-up frames (one of each per
+    view) excluded, medians over repeats.
 
     Returns a JSON-ready dict: per view the median wall and CPU seconds of both, VTK's own TimeToDraw,
     the fps ratio tilecast/VTK (= VTK seconds / tilecast seconds), image difference stats, and the
@@ -419,6 +455,9 @@ def compare(volume, views, size, repeats=3, threads=None, distance="far", gradie
         renderer = tc.Renderer(volume, k=k)
     else:
         renderer.k = k
+    for attr, want in (("blend", "composite"), ("shading", None), ("jitter", None)):
+        if getattr(renderer, attr, want) != want:
+            raise ValueError(f"the VTK comparison needs renderer.{attr} = {want!r}, got {getattr(renderer, attr)!r}")
     if stf is None:
         stf = separable_tf(volume, gradient=gradient, index=renderer.index, step=renderer.step)
     if abs(stf.step - renderer.step) > 1e-12:
@@ -428,17 +467,24 @@ def compare(volume, views, size, repeats=3, threads=None, distance="far", gradie
     try:
         for view in views:
             cam = tc.Camera.paper_view(volume, zenith=view[0], azimuth=view[1], distance=distance, width=size, height=size)
+            peer.set_camera(cam)
             for _ in range(warmup):
                 renderer.render(stf.tilecast, cam)
-            tc_wall, tc_cpu = [], []
+                peer.frame()
+            # Frames alternate between the two renderers so that both see the same background load.
+            tc_wall, tc_cpu, v_wall, v_cpu, v_draw = [], [], [], [], []
             for _ in range(max(1, repeats)):
                 c0, t0 = os.times(), time.perf_counter()
                 frame = renderer.render(stf.tilecast, cam)
                 t1, c1 = time.perf_counter(), os.times()
                 tc_wall.append(t1 - t0)
                 tc_cpu.append((c1.user - c0.user) + (c1.system - c0.system))
+                w, c, d = peer.frame()
+                v_wall.append(w)
+                v_cpu.append(c)
+                v_draw.append(d)
             img_tc = frame.rgba[..., :3]
-            img_vtk, v_wall, v_cpu, v_draw = peer.render(cam, repeats=repeats, warmup=warmup)
+            img_vtk = peer.image()
             rec = {"view": list(view), "distance": distance, "size": size,
                    "tilecast_seconds": _median(tc_wall), "tilecast_cpu_seconds": _median(tc_cpu),
                    "tilecast_phase2_seconds": frame.stats["phase2_seconds"],
@@ -446,9 +492,11 @@ def compare(volume, views, size, repeats=3, threads=None, distance="far", gradie
                    "vtk_time_to_draw": _median(v_draw),
                    "tilecast_all": tc_wall, "vtk_all": v_wall}
             rec["fps_ratio"] = rec["vtk_seconds"] / rec["tilecast_seconds"]
+            rec["cpu_ratio"] = rec["vtk_cpu_seconds"] / max(rec["tilecast_cpu_seconds"], 1e-9)
             rec["diff"] = image_difference(img_tc, img_vtk)
             if image_dir is not None:
-                p = Path(image_dir) / f"vtk_peer-{volume.name}-{size}-{distance}-z{view[0]:g}a{view[1]:g}.png"
+                g = stf.notes.get("gradient", "tf")
+                p = Path(image_dir) / f"vtk_peer-{volume.name}-{size}-{distance}-{g}-z{view[0]:g}a{view[1]:g}.png"
                 rec["png"] = str(save_side_by_side(p, img_tc, img_vtk))
             records.append(rec)
             if log:
@@ -475,6 +523,8 @@ def compare(volume, views, size, repeats=3, threads=None, distance="far", gradie
                     "tilecast_fps": 1.0 / tc_mean, "vtk_fps": 1.0 / vtk_mean,
                     "fps_ratio_of_means": vtk_mean / tc_mean,
                     "fps_ratio_geomean": float(np.exp(np.mean([np.log(r["fps_ratio"]) for r in records]))),
+                    "tilecast_mean_cpu_seconds": float(np.mean([r["tilecast_cpu_seconds"] for r in records])),
+                    "vtk_mean_cpu_seconds": float(np.mean([r["vtk_cpu_seconds"] for r in records])),
                     "mean_abs_diff": float(np.mean([r["diff"]["mean_abs"] for r in records])),
                     "p99_abs_diff_max": float(max(r["diff"]["p99_abs"] for r in records))},
     }
@@ -483,18 +533,20 @@ def compare(volume, views, size, repeats=3, threads=None, distance="far", gradie
 def markdown_table(results):
     """One row per (size, view) and a mean row per size, from a list of compare() dicts."""
     head = ["dataset", "size", "view (zenith, azimuth)", "TF gradient", "tilecast s", "VTK s", "fps ratio tilecast/VTK",
-            "mean abs diff", "p99 abs diff"]
+            "tilecast CPU s", "VTK CPU s", "mean abs diff", "p99 abs diff"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for res in results:
         g = res["tf"].get("gradient", "?")
         for r in res["views"]:
             lines.append(f"| {res['dataset']} | {res['size']}² | {r['view'][0]:g}, {r['view'][1]:g} | {g} | "
                          f"{r['tilecast_seconds']:.3f} | {r['vtk_seconds']:.3f} | {r['fps_ratio']:.2f} | "
+                         f"{r['tilecast_cpu_seconds']:.2f} | {r['vtk_cpu_seconds']:.2f} | "
                          f"{r['diff']['mean_abs']:.4f} | {r['diff']['p99_abs']:.3f} |")
         s = res["summary"]
         lines.append(f"| **{res['dataset']}** | **{res['size']}²** | **mean of {len(res['views'])}** | {g} | "
                      f"**{s['tilecast_mean_seconds']:.3f}** | **{s['vtk_mean_seconds']:.3f}** | "
-                     f"**{s['fps_ratio_of_means']:.2f}** | {s['mean_abs_diff']:.4f} | {s['p99_abs_diff_max']:.3f} (max) |")
+                     f"**{s['fps_ratio_of_means']:.2f}** | {s['tilecast_mean_cpu_seconds']:.2f} | "
+                     f"{s['vtk_mean_cpu_seconds']:.2f} | {s['mean_abs_diff']:.4f} | {s['p99_abs_diff_max']:.3f} (max) |")
     return "\n".join(lines)
 
 
@@ -542,6 +594,7 @@ def main(argv=None):
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    load_start, started = list(os.getloadavg()), time.strftime("%Y-%m-%d %H:%M:%S")
     vol = load_dataset(args.dataset, folder)
     rt = tc.clrt.default_runtime(None)
     renderer = tc.Renderer(vol, k=args.k, device=rt)
@@ -555,7 +608,7 @@ def main(argv=None):
                           renderer=renderer, stf=stf, k=args.k, image_dir=out, log=print)
             results.append(res)
     env = {"device": rt.describe(), "python": sys.version.split()[0], "cpus": os.cpu_count(),
-           "load_average_end": list(os.getloadavg()), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+           "load_average_start": load_start, "load_average_end": list(os.getloadavg()), "started": started,
            "argv": list(sys.argv[1:] if argv is None else argv)}
     stem = f"vtk_peer-{vol.name}"
     doc = {"env": env, "results": results}
@@ -564,8 +617,10 @@ def main(argv=None):
     md = (f"# tilecast vs VTK vtkFixedPointVolumeRayCastMapper\n\n{env['device']['device']}, "
           f"tilecast {results[0]['tilecast_compute_units']} compute units, VTK {results[0]['vtk_threads']} threads "
           f"(VTK {results[0]['vtk']['version']}, {results[0]['vtk']['window']}, {results[0]['vtk']['gl_renderer']}). "
-          f"Wall seconds per frame, medians of {args.repeats} after a warm-up frame; image differences on [0, 1] "
-          "RGB, tilecast rounded to 8 bits.\n\n" + table + "\n")
+          f"Wall seconds per frame, medians of {args.repeats} after a warm-up frame (CPU: process user+system "
+          f"seconds per frame, both threads); load average {load_start[0]:.2f} at the start, {env['load_average_end'][0]:.2f} "
+          "at the end. fps ratio = VTK seconds / tilecast seconds (above 1: tilecast faster). Image differences "
+          "on [0, 1] RGB, tilecast rounded to 8 bits.\n\n" + table + "\n")
     atomic_write(out / f"{stem}.md", lambda f: f.write(md.encode()))
     print(table)
     print(f"wrote {out / (stem + '.json')}, {out / (stem + '.md')} and the side-by-side PNGs")
