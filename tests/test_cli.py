@@ -166,3 +166,13 @@ def test_render_modes(opts, vol_json, tmp_path, capsys):
 def test_bad_mode_options(opts, needle, vol_json, tmp_path, capsys):
     code, cap = run(["render", vol_json, "-o", tmp_path / "m.png", "--no-cache", *opts], capsys)
     assert code == 2 and needle in cap.err and not (tmp_path / "m.png").exists()
+
+
+def test_outputs_get_the_usual_file_mode(vol_json, tmp_path, capsys):
+    import os
+    umask = os.umask(0o022)
+    try:
+        code, _ = run(["render", vol_json, "-o", tmp_path / "o.png", "--size", "16", "--no-cache"], capsys)
+    finally:
+        os.umask(umask)
+    assert code == 0 and (tmp_path / "o.png").stat().st_mode & 0o777 == 0o644
