@@ -32,14 +32,22 @@ def _is_pocl(platform):
     return "portable computing language" in platform.name.lower() or "pocl" in platform.version.lower()
 
 
+def _is_system_pocl(platform):
+    """A distribution's PoCL (e.g. Debian's pocl-opencl-icd says "PoCL 3.1+debian") rather than the
+    pocl-binary-distribution wheel that tilecast's install brings."""
+    version = platform.version.lower()
+    return any(f"+{distro}" in version for distro in ("debian", "ubuntu", "fedora", "suse", "arch"))
+
+
 def list_devices():
-    """(platform, device) pairs of every CPU device, PoCL first."""
+    """(platform, device) pairs of every device: the PoCL that tilecast's install brings first (so
+    every machine with a fresh install renders with the same build), then other PoCLs, then the rest."""
     out = []
     try:
         platforms = cl.get_platforms()
     except cl.Error as e:
         raise DeviceError(f"no OpenCL platform found ({e}); is pocl-binary-distribution installed?") from None
-    for p in sorted(platforms, key=lambda p: not _is_pocl(p)):
+    for p in sorted(platforms, key=lambda p: (not _is_pocl(p), _is_system_pocl(p))):
         for d in p.get_devices():
             out.append((p, d))
     return out
