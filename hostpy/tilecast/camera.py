@@ -80,10 +80,13 @@ class Camera:
         """Continuous pixel-centre coordinates (i, j) of world points (N, 3), and their depth along
         the view axis (points at or behind the eye plane have depth <= 0 and meaningless i, j)."""
         rel = np.asarray(points, dtype=np.float64) - self.eye
-        z = rel @ self.forward
+        # Written out rather than `rel @ axis`: that goes to a BLAS gemv whose idle OpenBLAS threads
+        # spin on the cores that PoCL's Phase II needs next.
+        dot = lambda axis: rel[:, 0] * axis[0] + rel[:, 1] * axis[1] + rel[:, 2] * axis[2]
+        z = dot(self.forward)
         safe = np.where(z > 0, z, 1.0)
-        u = (rel @ self.right) / safe
-        v = (rel @ self.true_up) / safe
+        u = dot(self.right) / safe
+        v = dot(self.true_up) / safe
         i = (u / self.tan_x + 1.0) * (self.width / 2.0) - 0.5
         j = (1.0 - v / self.tan_y) * (self.height / 2.0) - 0.5
         return i, j, z

@@ -10,6 +10,7 @@ blocks so that the fullness test sees what earlier chunks filled.
 """
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -17,9 +18,10 @@ import numpy as np
 from .layouts import BLOCK_DTYPE
 
 TILE = 2                 # pixels per list tile side
-# Threads of Phase I (screen bands). 1 until measured faster on a quiet machine: with both cores
-# busy, two bands ran 1.1-1.5x slower than one.
-PHASE1_THREADS = 1
+# Threads of Phase I (screen bands), one per core: on this 2-core machine, quiet, two bands took
+# 0.63-0.91x the time of one for bonsai 512^2-1024^2 far/close (the heavier the frame, the larger
+# the gain); numpy releases the GIL in the sorts, repeats and arithmetic that dominate.
+PHASE1_THREADS = min(os.cpu_count() or 1, 8)
 _PIXEL_MARGIN = 0.01     # widen projections so host/kernel rounding never drops a block a ray meets
 
 
