@@ -11,18 +11,19 @@ paper's close view at zenith 45, azimuth 102, so the box covers most of the scre
 
     python -m tilecast.bench.dense                       # 64^3, 512^2, device default, current threads
     python -m tilecast.bench.dense --threads 1,2 --device 'PoCL 3.0'   # one worker process per count
+    python -m tilecast.bench.dense --compare 'PoCL 3.0;PoCL 3.1' --rounds 8 --threads 2
+        # two OpenCL builds in one process, frames interleaved: the dense probe and bonsai's six
+        # far views at 512² per round; medians and paired per-round ratios to the first build
 """
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
-from .scaling import ENV_VAR, Meter, run_worker, worker_runtime, write_result
+from .scaling import Meter, run_worker, worker_runtime, write_result
 
 DEFAULTS = {"n": 64, "size": 512, "alpha": 0.002, "repeats": 5, "warmup": 1, "zenith": 45.0, "azimuth": 102.0,
             "distance": "close"}
@@ -90,6 +91,8 @@ def probe(device=None, n=64, size=512, alpha=0.002, repeats=5, warmup=1, zenith=
     if "steal_seconds" in frames[0][0]:
         out["steal_seconds"] = med(a["steal_seconds"] for a, _, _ in frames)
         out["other_busy_seconds"] = med(a["other_busy_seconds"] for a, _, _ in frames)
+    if "cpu_pressure_seconds" in frames[0][0]:
+        out["cpu_pressure_share"] = med(a["cpu_pressure_seconds"] / a["wall_seconds"] for a, _, _ in frames)
     return out
 
 
@@ -128,6 +131,88 @@ def ceiling_ratio(view_records, ceiling, compute_units):
     return sum(rates) / len(rates) / ceiling
 
 
+def compare(devices, rounds=5, dataset="bonsai", render_size=512, distance="far", k=70, data=None, **kw):
+    """Paired comparison of OpenCL builds in one process: every round renders, on each device in turn
+    (order alternating), one dense-probe frame and the six paper views of `dataset` (None: dense
+    only). One warm-up round. Per round and device: dense compositions per second per core (Phase II
+    wall and per process CPU second), the dataset's fps (6 / summed frame seconds) and CPU seconds
+    per frame, and the other processes' CPU seconds; medians over rounds and the median of per-round
+    ratios to the first device (paired, so that drifting load from other jobs cancels)."""
+    import tilecast as tc
+    from tilecast.camera import Camera
+    from .protocol import VIEWS
+    from .scaling import load_volume
+    kw = {**DEFAULTS, **kw}
+    rts = [tc.clrt.Runtime(d) for d in devices]
+    dvol, dtf = dense_volume(kw["n"]), dense_tf(kw["alpha"])
+    dcam = Camera.paper_view(dvol, zenith=kw["zenith"], azimuth=kw["azimuth"], distance=kw["distance"],
+                             width=kw["size"], height=kw["size"])
+    dense_r = [tc.Renderer(dvol, k=0, ert=1.0, device=rt) for rt in rts]
+    if dataset:
+        vol = load_volume(dataset, data)
+        real_r = [tc.Renderer(vol, k=k, device=rt) for rt in rts]
+        tf = tc.default_transfer_function(real_r[0].index)
+        cams = [Camera.paper_view(vol, zenith=z, azimuth=a, distance=distance, width=render_size, height=render_size)
+                for z, a in VIEWS]
+    per = [[] for _ in rts]
+    for rnd in range(rounds + 1):
+        order = list(range(len(rts))) if rnd % 2 == 0 else list(range(len(rts)))[::-1]
+        for i in order:
+            m = Meter().start()
+            f = dense_r[i].render(dtf, dcam)
+            acc = m.stop()
+            cu = rts[i].compute_units
+            rec = {"dense_per_core": f.stats["compositions"] / f.stats["phase2_seconds"] / cu,
+                   "dense_per_cpu_second": f.stats["compositions"] / acc["cpu_seconds"],
+                   "dense_other_busy": acc.get("other_busy_seconds", 0.0) / acc["wall_seconds"],
+                   "dense_pressure": acc.get("cpu_pressure_seconds", 0.0) / acc["wall_seconds"]}
+            if dataset:
+                m = Meter().start()
+                p2 = 0.0
+                for cam in cams:
+                    p2 += real_r[i].render(tf, cam).stats["phase2_seconds"]
+                acc = m.stop()
+                rec.update({"fps": len(cams) / acc["wall_seconds"], "cpu_seconds_per_frame": acc["cpu_seconds"] / len(cams),
+                            "phase2_seconds_per_frame": p2 / len(cams),
+                            "render_other_busy": acc.get("other_busy_seconds", 0.0) / acc["wall_seconds"],
+                            "render_pressure": acc.get("cpu_pressure_seconds", 0.0) / acc["wall_seconds"]})
+            if rnd:  # round 0 is the warm-up
+                per[i].append(rec)
+    med = statistics.median
+    out = {"devices": [rt.describe() for rt in rts], "rounds": rounds, "dataset": dataset, "render_size": render_size,
+           "distance": distance, "k": k, "dense": {key: kw[key] for key in ("n", "size", "alpha")},
+           "loadavg": list(os.getloadavg()), "results": []}
+    for i, rt in enumerate(rts):
+        keys = per[i][0].keys()
+        res = {"device": rt.describe(), "median": {key: med(r[key] for r in per[i]) for key in keys},
+               "best": {"dense_per_core": max(r["dense_per_core"] for r in per[i])}}
+        if dataset:
+            res["best"]["fps"] = max(r["fps"] for r in per[i])
+        res["ratio_to_first"] = {key: med(a[key] / b[key] for a, b in zip(per[i], per[0]))
+                                 for key in keys if "other" not in key and "pressure" not in key}
+        res["rounds"] = per[i]
+        out["results"].append(res)
+    return out
+
+
+def compare_lines(c):
+    lines = []
+    for r in c["results"]:
+        m, q = r["median"], r["ratio_to_first"]
+        line = (f"{r['device']['platform_version'].split('  ')[0]} ({r['device']['compute_units']} CU): dense "
+                f"{m['dense_per_core'] / 1e6:.1f} M/s per core (best {r['best']['dense_per_core'] / 1e6:.1f}), "
+                f"{m['dense_per_cpu_second'] / 1e6:.1f} M per CPU s")
+        if c["dataset"]:
+            line += (f"; {c['dataset']} {c['render_size']}² {c['distance']} {m['fps']:.2f} fps (best {r['best']['fps']:.2f}), "
+                     f"{m['cpu_seconds_per_frame']:.3f} CPU s/frame")
+            if "phase2_seconds_per_frame" in m:
+                line += f", Phase II {m['phase2_seconds_per_frame']:.3f} s/frame"
+        line += "; ratios to first: " + ", ".join(f"{k} {v:.3f}" for k, v in q.items())
+        line += f"; others' CPU s per wall s {m['dense_other_busy']:.2f}, CPU pressure {m['dense_pressure']:.0%}"
+        lines.append(line)
+    return lines
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.dense", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -138,7 +223,12 @@ def parse_args(argv):
     p.add_argument("--alpha", type=float, default=DEFAULTS["alpha"])
     p.add_argument("--repeats", type=int, default=DEFAULTS["repeats"])
     p.add_argument("--warmup", type=int, default=DEFAULTS["warmup"])
-    p.add_argument("--out", default=None, help="write the JSON list here")
+    p.add_argument("--compare", default=None,
+                   help="';'-separated device specs to compare in one process, frames interleaved, e.g. 'PoCL 3.0;PoCL 3.1'")
+    p.add_argument("--rounds", type=int, default=5, help="rounds of --compare")
+    p.add_argument("--dataset", default="bonsai", help="dataset --compare renders too (six far views; 'none' to skip)")
+    p.add_argument("--render-size", type=int, default=512)
+    p.add_argument("--out", default=None, help="write the JSON here")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--result", default=None, help=argparse.SUPPRESS)
     return p.parse_args(argv)
@@ -147,13 +237,34 @@ def parse_args(argv):
 def main(argv=None):
     args = parse_args(argv)
     kw = {"n": args.n, "size": args.size, "alpha": args.alpha, "repeats": args.repeats, "warmup": args.warmup}
-    if args.worker:
+    if args.compare:
+        devices = [d for d in args.compare.split(";") if d]
+        ckw = dict(rounds=args.rounds, dataset=None if args.dataset == "none" else args.dataset,
+                   render_size=args.render_size, **kw)
+        if args.worker:
+            n = int(args.threads)
+            for d in devices:
+                worker_runtime(d, n)  # checks the compute units of each
+            write_result(args.result, compare(devices, **ckw))
+            return 0
+        res = []
+        for n in ([int(t) for t in args.threads.split(",")] if args.threads else [None]):
+            if n is None:
+                c = compare(devices, **ckw)
+            else:
+                wargs = ["--threads", n, "--compare", args.compare, "--rounds", args.rounds, "--dataset", args.dataset,
+                         "--render-size", args.render_size] + sum(([f"--{key}", v] for key, v in kw.items()), [])
+                c = run_worker("tilecast.bench.dense", wargs, n)
+            print("\n".join(compare_lines(c)), flush=True)
+            res.append(c)
+    elif args.worker:
         n = int(args.threads)
         rt = worker_runtime(args.device, n)
         write_result(args.result, probe(runtime=rt, **kw))
         return 0
-    threads = [int(t) for t in args.threads.split(",")] if args.threads else None
-    res = run_dense(threads, args.device, **kw)
+    else:
+        threads = [int(t) for t in args.threads.split(",")] if args.threads else None
+        res = run_dense(threads, args.device, **kw)
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -28,6 +28,12 @@ def parse_args(argv):
     p.add_argument("--sweep", default="", help="comma list of k for the k sweep, e.g. 0,10,20,...,100")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--device", default=None)
+    p.add_argument("--scaling", default="", help="Table V: comma list of compute-unit counts, e.g. 1,2 "
+                   "(each in its own process, POCL_MAX_PTHREAD_COUNT=n)")
+    p.add_argument("--scaling-dataset", default=None, help="dataset of Table V (default: the first one)")
+    p.add_argument("--scaling-rounds", type=int, default=1, help="repeat the Table V sweep, order alternating")
+    p.add_argument("--dense", action="store_true", help="the dense-throughput ceiling (bench/dense.py)")
+    p.add_argument("--plots", action="store_true", help="PNG plots of the k sweep and Table V (bench/plots.py)")
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
     p.add_argument("--vtk-peer", action="store_true",
                    help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
@@ -88,10 +94,23 @@ def main(argv=None):
                 recs = measure_views(renderer, tf, vol, distances[0], size, k, repeats=args.repeats)
                 entry.setdefault("sweep", []).append({"size": size, "distance": distances[0], "k": k, "views": recs})
         results["datasets"].append(entry)
+    if args.dense:
+        from .dense import run_dense
+        results["dense"] = run_dense(None, args.device)      # in this process: same device, same compute units
+    if args.scaling:
+        from .scaling import run_scaling
+        name = args.scaling_dataset or (volumes[0].name if volumes else "bonsai")
+        results["scaling"] = run_scaling(name, [int(t) for t in args.scaling.split(",")], sizes, distances,
+                                         args.k, args.repeats, device=args.device, data=args.data,
+                                         rounds=args.scaling_rounds)
     stem = "quick" if args.quick else "bench"
     atomic_write(out / f"{stem}.json", lambda f: f.write(json.dumps(results, indent=1).encode()))
     report = tables.report(results)
     atomic_write(out / f"{stem}.md", lambda f: f.write(report.encode()))
+    if args.plots:
+        from .plots import write_plots
+        for path in write_plots(results, results.get("scaling"), out):
+            print(f"wrote {path}")
     print(report)
     print(f"wrote {out / (stem + '.json')} and {out / (stem + '.md')}")
     return 0

@@ -78,8 +78,13 @@ def report(results):
                      f"{mean_over_views(s['views'], ('phase1_seconds', 'median')):.3f}",
                      f"{mean_over_views(s['views'], ('counters', 'beyond_k_share')):.2%}",
                      f"{mean_over_views(s['views'], ('counters', 'esl_efficiency')):.1%}"] for s in e["sweep"]]
-            parts.append(f"## k sweep: {e['name']} {e['sweep'][0]['size']}² {e['sweep'][0]['distance']}\n\n"
+            parts.append(f"## k sweep: {e['name']} {e['sweep'][0]['size']}² {e['sweep'][0]['distance']} "
+                         f"(k* = {_kstar(e)})\n\n"
                          + _table(["k", "frame s", "Phase I s", "beyond %", "ESL"], rows))
+    if results.get("scaling"):
+        parts.append(table_v(results))
+    if results.get("dense"):
+        parts.append(dense_ceiling(results))
     peer = [r for e in results["datasets"] for r in e.get("vtk_peer", [])]
     if peer:
         from .vtk_peer import markdown_table
@@ -98,3 +103,37 @@ def _group_sum(views, what):
 def _cv(values):
     m = statistics.mean(values)
     return statistics.pstdev(values) / m if m else 0.0
+
+
+def _kstar(entry):
+    """k of the smallest mean frame time in a dataset's k sweep."""
+    return min(entry["sweep"], key=lambda s: mean_over_views(s["views"], ("frame_seconds", "median")))["k"]
+
+
+def table_v(results):
+    from .scaling import markdown
+    return "## Table V: frames per second against compute units\n\n" + markdown(results["scaling"])
+
+
+def dense_ceiling(results):
+    """Render throughput (compositions + traversal steps per Phase II second per compute unit, mean
+    over views) against the dense probe's compositions per second per compute unit."""
+    from .dense import ceiling_ratio
+    d = results["dense"][0]
+    ceiling, cu = d["compositions_per_second_per_core"], d["compute_units"]
+    rows = []
+    for e in results["datasets"]:
+        for r in e["runs"]:
+            v = r["views"]
+            steps = mean_over_views(v, ("counters", "compositions")) + mean_over_views(v, ("counters", "traversal_steps"))
+            rate = steps / mean_over_views(v, ("phase2_seconds", "median")) / cu
+            rows.append([e["name"], f"{r['size']}²", r["distance"], r["k"], f"{rate / 1e6:.1f}",
+                         f"{ceiling_ratio(v, ceiling, cu):.1%}"])
+    head = (f"## Throughput against the dense ceiling\n\nDense probe: {d['n']}³ uint8 noise, every sample composited "
+            f"(opacity {d['alpha']}, ert 1, k = 0), {d['size']}², {cu} compute units: "
+            f"**{ceiling / 1e6:.1f} M compositions/s per compute unit** (median of {d['repeats']}; "
+            f"{d['compositions_per_cpu_second'] / 1e6:.1f} M per process CPU second). Render rate = (compositions + "
+            "traversal steps) per Phase II second per compute unit; a traversal step is cheaper than a composition, "
+            "so the ratio is a lower bound on how close Phase II runs to the kernel's ceiling.\n\n")
+    return head + _table(["dataset", "screen", "view", "k", "M steps/s per CU", "of ceiling"], rows)
+

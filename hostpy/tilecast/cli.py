@@ -166,7 +166,7 @@ def build_parser():
         sp.add_argument("volume", help=".json sidecar (+ .raw/.raw.gz), .raw/.raw.gz, .npy, .nrrd or .nhdr")
         sp.add_argument("--background", type=float, default=None,
                         help="value of background subcubes left out of the index (default: the minimum)")
-        sp.add_argument("--subcube", type=int, default=4, help="subcube size in cells, 4 or 8 (default 4)")
+        sp.add_argument("--subcube", type=int, default=8, help="subcube size in cells, 4 or 8 (default 8)")
         sp.add_argument("--no-cache", action="store_true", help="do not read or write the index cache")
 
     r = sub.add_parser("render", help="render an image")

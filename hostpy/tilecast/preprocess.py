@@ -191,7 +191,13 @@ def default_cache_dir():
     return Path(os.environ.get("TILECAST_CACHE_DIR") or Path.home() / ".cache" / "tilecast")
 
 
-def build_index(volume, subcube=4, cache=True, cache_dir=None):
+# 8^3-cell subcubes by default (the paper used 4^3 except for its largest volume): on bonsai,
+# 2 cores, 512^2-1024^2 far and close, k = 0-70, they made Phase I 2-4x and Phase II 1.1-1.5x faster
+# than 4^3 (fewer blocks to list, longer runs per brick) and the bricks smaller ((9/8)^3 vs (5/4)^3).
+DEFAULT_SUBCUBE = 8
+
+
+def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None):
     """The index for volume, from the on-disk cache when a valid one exists."""
     if subcube not in (4, 8):
         raise RenderOptionError(f"subcube size must be 4 or 8 cells (a power of two), got {subcube!r}")

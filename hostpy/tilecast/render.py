@@ -13,7 +13,7 @@ from .frame import Frame
 from .layouts import COUNTER_FIELDS, FRAME_DTYPE
 from .phase1 import TILE, build_tile_lists
 from .preintegration import preintegrated_table
-from .preprocess import build_index
+from .preprocess import DEFAULT_SUBCUBE, build_index
 from .tasks import geometric_tasks, zorder_tiles
 from .transfer import TransferFunction
 
@@ -77,7 +77,7 @@ class Renderer:
     preintegrated: composite pre-integrated segments between samples (preintegration.py) instead
     of classifying each sample; empty-space skipping then classifies blocks by density alone."""
 
-    def __init__(self, volume, k=70, subcube=4, step=0.5, ert=0.99, epsilon=0.0, device=None,
+    def __init__(self, volume, k=70, subcube=DEFAULT_SUBCUBE, step=0.5, ert=0.99, epsilon=0.0, device=None,
                  cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False):
         self.k = _check_int("k", k, 0)
         self.step = _check_positive("step", step)
