@@ -325,7 +325,10 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
             ndl = ndl < 0.0f ? -ndl : ndl;
         }
         float lit = fp->ambient + fp->diffuse * ndl;
-        float spec = fp->specular * (ndl > 0.0f ? pow(ndl, fp->shininess) : 0.0f) * e[3];
+        // Specular ndl^n by Schlick's rational approximation x / (n - n x + x): pow() is a library
+        // call on PoCL's CPU device and made shading cost 5x the plain render.
+        float n = fp->shininess;
+        float spec = fp->specular * (ndl / (n - n * ndl + ndl)) * e[3];
         float w = 1.0f - r->ca;
         r->cr += w * (e[0] * lit + spec);
         r->cg += w * (e[1] * lit + spec);

@@ -295,7 +295,8 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
     jit: per-ray sample offset (samples at (i + jit) * delta); blend: "composite", "mip" (first
     maximum density along the ray, shown with its TF colour and uncorrected opacity) or "minip";
     shading: None or dict(ambient, diffuse, specular, shininess): two-sided Blinn-Phong with a
-    headlight, normal = gradient of the trilinear interpolant; preint: None or an (Ng, Nd, Nd, 4)
+    headlight, normal = gradient of the trilinear interpolant, specular power by Schlick's
+    approximation x^n ~ x / (n - n x + x); preint: None or an (Ng, Nd, Nd, 4)
     pre-integrated table: then every pair of consecutive samples (i-1, i) composites
     preint[bin(mean gradient), bin(d_(i-1)), bin(d_i)] and the first sample alone adds nothing."""
     m = origins.shape[0]
@@ -366,7 +367,8 @@ def _render_rays(origins, dirs, density, gradmag, spacing_zyx, table,
             lit_ok = norm * norm > 1e-20
             ndl[lit_ok] = np.abs((grad[lit_ok] * -dirs[idx][lit_ok]).sum(axis=1)) / norm[lit_ok]
             lit = shading["ambient"] + shading["diffuse"] * ndl
-            spec = shading["specular"] * ndl ** shading["shininess"]
+            n = shading["shininess"]
+            spec = shading["specular"] * ndl / (n - n * ndl + ndl)     # Schlick's approximation of ndl**n
             C[idx] += weight[:, None] * (rgba[:, :3] * lit[:, None] + spec[:, None])
         A[idx] += weight
         # Early ray termination after this sample.
