@@ -176,3 +176,15 @@ def test_outputs_get_the_usual_file_mode(vol_json, tmp_path, capsys):
     finally:
         os.umask(umask)
     assert code == 0 and (tmp_path / "o.png").stat().st_mode & 0o777 == 0o644
+
+
+@pytest.mark.parametrize("value", [0, 77])
+def test_all_constant_volume_renders(value, tmp_path, capsys):
+    """A volume with a single value has no gradient and a degenerate value range: it still gets an
+    index (all background or one brick value), a TF, and an image, never an error or NaN."""
+    np.save(tmp_path / "c.npy", np.full((9, 10, 11), value, np.uint8))
+    code, cap = run(["render", tmp_path / "c.npy", "-o", tmp_path / "c.npy.out.npy", "--size", "16", "--no-cache"],
+                    capsys)
+    assert code == 0, cap.err
+    img = np.load(tmp_path / "c.npy.out.npy")
+    assert img.shape == (16, 16, 4) and np.isfinite(img).all()
