@@ -190,7 +190,11 @@ def test_subcube_octrees(built):
                         x = vrange(sx * B + lx * span, span, nx)
                         want = minmax(data, grad, z, y, x)
                         got = idx.octree[j][b, (lz * h + ly) * h + lx]
-                        assert np.array_equal(got, want), (j, b, lz, ly, lx, got, want)
+                        # density exact; gradient as float16 rounded outward: never tighter, and
+                        # no looser than one float16 step
+                        assert np.array_equal(got[:2], want[:2]), (j, b, lz, ly, lx, got, want)
+                        assert got[2] <= want[2] and got[3] >= want[3], (j, b, got, want)
+                        assert np.allclose(got[2:], want[2:], rtol=2e-3, atol=1e-4), (j, b, got, want)
 
 
 def test_bono_tree(built):
@@ -220,7 +224,10 @@ def test_bono_tree(built):
     assert bgmask.any() or not main
     assert np.array_equal(leaf[bgmask], np.broadcast_to(np.float32([bg, bg, 0, 0]), (bgmask.sum(), 4)))
     # and non-background subcubes agree with their octree root
-    assert np.array_equal(leaf.reshape(-1, 4)[idx.brick_subcube], idx.octree[0][:, 0])
+    root = idx.octree[0][:, 0]
+    exact = leaf.reshape(-1, 4)[idx.brick_subcube]
+    assert np.array_equal(exact[:, :2], root[:, :2])
+    assert (root[:, 2] <= exact[:, 2]).all() and (root[:, 3] >= exact[:, 3]).all()
 
 
 def test_histogram(built):
@@ -257,7 +264,8 @@ def _arrays(idx):
     out = {name: getattr(idx, name) for name in ("brick_of", "brick_subcube", "brick_density",
                                                  "brick_gradient", "histogram")}
     out.update({f"bono_{i}": a for i, a in enumerate(idx.bono_levels)})
-    out.update({f"octree_{j}": a for j, a in enumerate(idx.octree)})
+    out.update({f"octree_d_{j}": a for j, a in enumerate(idx.octree_density)})
+    out.update({f"octree_g_{j}": a for j, a in enumerate(idx.octree_gradient)})
     return out
 
 

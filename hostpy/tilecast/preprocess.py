@@ -20,7 +20,7 @@ import numpy as np
 from .atomic import atomic_write
 from .errors import RenderOptionError
 
-INDEX_FORMAT = 3          # bump when the layout of a cached index changes
+INDEX_FORMAT = 4          # bump when the layout of a cached index changes
 HIST_BINS = (256, 256)    # (density, gradient) bins of the 2-D histogram
 MINMAX = 4                # dmin, dmax, gmin, gmax per node
 
@@ -51,6 +51,15 @@ def _pair_reduce(a, op, fill):
     return op.reduce(op.reduce(op.reduce(a.reshape(z // 2, 2, y // 2, 2, x // 2, 2), axis=5), axis=3), axis=1)
 
 
+def _float16_outward(lo, hi):
+    """(..., 2) float16 bounds with lo rounded down and hi rounded up (never tighter than the input)."""
+    with np.errstate(over="ignore", invalid="ignore"):   # beyond 65504 becomes inf: still outward
+        lo16, hi16 = lo.astype(np.float16), hi.astype(np.float16)
+        lo16 = np.where(lo16.astype(np.float32) > lo, np.nextafter(lo16, np.float16(-np.inf)), lo16)
+        hi16 = np.where(hi16.astype(np.float32) < hi, np.nextafter(hi16, np.float16(np.inf)), hi16)
+    return np.stack([lo16, hi16], axis=-1).astype(np.float16)
+
+
 def _minmax_levels(leaf_mm, levels):
     """Starting at leaf min/max (.., 4) go up `levels` pair-reductions; returns list finest first."""
     out = [leaf_mm]
@@ -76,8 +85,11 @@ class VolumeIndex:
     brick_of: (Gz, Gy, Gx) int32 brick id per subcube, -1 for background subcubes.
     brick_subcube: (nb,) int32 linear subcube id of each brick.
     brick_density / brick_gradient: (nb, B+1, B+1, B+1) vertex data of each non-background subcube.
-    octree[j]: (nb, 8**j, 4) min/max of the subcube octree nodes at depth j (j=0 root ... leaves of 2^3 cells),
-    node order z-major within the subcube: ((lz*h + ly)*h + lx) with h = 2**j.
+    octree_density[j]: (nb, 8**j, 2) density min/max of the subcube octree nodes at depth j (j=0 root ...
+    leaves of 2^3 cells) in the data's own type (exact); octree_gradient[j]: (nb, 8**j, 2) gradient
+    min/max as float16 rounded outward (min down, max up), so a classification from them is never less
+    cautious than one from the exact values. Node order z-major within the subcube: ((lz*h + ly)*h + lx)
+    with h = 2**j. `octree[j]` gives both as float32 (nb, 8**j, 4).
     """
 
     def __init__(self, **arrays):
@@ -98,7 +110,12 @@ class VolumeIndex:
 
     @property
     def leaves_per_subcube(self):
-        return self.octree[-1].shape[1]
+        return self.octree_density[-1].shape[1]
+
+    @property
+    def octree(self):
+        return [np.concatenate([d.astype(np.float32), g.astype(np.float32)], axis=-1)
+                for d, g in zip(self.octree_density, self.octree_gradient)]
 
     @property
     def histogram_edges(self):
@@ -109,7 +126,8 @@ class VolumeIndex:
         """Bytes of each part, the paper's Table I columns: the BONO tree (min/max per node plus the
         subcube -> brick map) and the subcube octrees; the bricked vertex data is reported apart."""
         bono = sum(int(np.prod(l.shape[:3])) for l in self.bono_levels) * MINMAX * 4 + self.brick_of.nbytes
-        octree = sum(o.nbytes for o in self.octree) + self.brick_subcube.nbytes
+        octree = (sum(o.nbytes for o in self.octree_density) + sum(o.nbytes for o in self.octree_gradient)
+                  + self.brick_subcube.nbytes)
         bricks = self.brick_density.nbytes + self.brick_gradient.nbytes
         return {"bono_bytes": bono, "octree_bytes": octree, "brick_bytes": bricks,
                 "data_bytes": int(self.data_nbytes),
@@ -131,8 +149,8 @@ class VolumeIndex:
         arrays = {name: getattr(self, name) for name in self._ARRAYS}
         for i, lvl in enumerate(self.bono_levels):
             arrays[f"bono_{i}"] = lvl
-        for j, lvl in enumerate(self.octree):
-            arrays[f"octree_{j}"] = lvl
+        for j, (d, g) in enumerate(zip(self.octree_density, self.octree_gradient)):
+            arrays[f"octree_d_{j}"], arrays[f"octree_g_{j}"] = d, g
         meta = {name: getattr(self, name) for name in self._META}
         meta["dtype"] = str(self.dtype)
         meta["key"] = key
@@ -154,9 +172,10 @@ class VolumeIndex:
                     return None
                 arrays = {name: z[name] for name in cls._ARRAYS}
                 nb = sum(1 for f in z.files if f.startswith("bono_"))
-                no = sum(1 for f in z.files if f.startswith("octree_"))
+                no = sum(1 for f in z.files if f.startswith("octree_d_"))
                 arrays["bono_levels"] = [z[f"bono_{i}"] for i in range(nb)]
-                arrays["octree"] = [z[f"octree_{j}"] for j in range(no)]
+                arrays["octree_density"] = [z[f"octree_d_{j}"] for j in range(no)]
+                arrays["octree_gradient"] = [z[f"octree_g_{j}"] for j in range(no)]
             meta = {f: meta[f] for f in cls._META}
             meta["shape"] = tuple(int(v) for v in meta["shape"])
             meta["spacing"] = tuple(float(v) for v in meta["spacing"])
@@ -169,8 +188,11 @@ class VolumeIndex:
                           and idx.brick_density.dtype == idx.dtype
                           and idx.brick_of.shape == tuple(-(-(n - 1) // idx.subcube) for n in idx.shape)
                           and idx.brick_of.max(initial=-1) < nbricks
-                          and len(idx.octree) == int(np.log2(idx.subcube)) and len(idx.bono_levels) >= 1
-                          and all(o.shape == (nbricks, 8 ** j, MINMAX) for j, o in enumerate(idx.octree))
+                          and len(idx.octree_density) == int(np.log2(idx.subcube)) and len(idx.bono_levels) >= 1
+                          and len(idx.octree_gradient) == len(idx.octree_density)
+                          and all(d.shape == (nbricks, 8 ** j, 2) and d.dtype == idx.dtype
+                                  and g.shape == d.shape and g.dtype == np.float16
+                                  for j, (d, g) in enumerate(zip(idx.octree_density, idx.octree_gradient)))
                           and idx.bono_levels[-1].shape[:3] == idx.brick_of.shape
                           and idx.bono_levels[0].shape[:3] == (1, 1, 1))
         except (OSError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile, EOFError,
@@ -262,11 +284,13 @@ def _build(volume, B):
     del dens_w, grad_w
 
     # Subcube octrees: node min/max per brick at each depth, z-major order inside the subcube.
-    octree = []
+    octree_density, octree_gradient = [], []
     for depth, lvl in enumerate(reversed(sub_levels)):
         h = 1 << depth
         g = lvl.reshape(grid[0], h, grid[1], h, grid[2], h, MINMAX).transpose(0, 2, 4, 1, 3, 5, 6)
-        octree.append(np.ascontiguousarray(g.reshape(-1, h ** 3, MINMAX)[brick_subcube]))
+        nodes = g.reshape(-1, h ** 3, MINMAX)[brick_subcube]
+        octree_density.append(np.ascontiguousarray(nodes[..., :2]).astype(data.dtype))
+        octree_gradient.append(_float16_outward(nodes[..., 2], nodes[..., 3]))
 
     # BONO tree over the subcube grid; background subcubes enter as their implicit (bg, bg, 0, 0).
     depth = int(np.ceil(np.log2(max(grid)))) if max(grid) > 1 else 0
@@ -294,5 +318,6 @@ def _build(volume, B):
         value_range=tuple(volume.value_range), hist_density_range=(float(vmin), float(vmax)),
         hist_gradient_range=(0.0, float(ghi)), preprocess_seconds=seconds,
         brick_of=brick_of, brick_subcube=brick_subcube, brick_density=brick_density,
-        brick_gradient=brick_gradient, octree=octree, bono_levels=bono_levels,
+        brick_gradient=brick_gradient, octree_density=octree_density, octree_gradient=octree_gradient,
+        bono_levels=bono_levels,
         histogram=hist.astype(np.int64), from_cache=False)
