@@ -197,26 +197,8 @@ def ramp_points(index):
     99.9th; gradient factor 0.35 at |grad| = 0 rising linearly to 1 at the 90th percentile of |grad|;
     colour dark red -> orange -> near white with density. Returns (scalar_points, gradient_points
     in data units per world unit, color_points, g90)."""
-    hist = index.histogram.astype(np.float64)
-    d_edges, g_edges = index.histogram_edges
-    d_centres = 0.5 * (d_edges[:-1] + d_edges[1:])
-    g_centres = 0.5 * (g_edges[:-1] + g_edges[1:])
-    dens = hist.sum(1)
-    bg_bin = min(max(int(np.floor((index.background - d_edges[0]) / (d_edges[1] - d_edges[0]))), 0), len(dens) - 1)
-    fg = dens.copy()
-    fg[bg_bin] = 0
-    peak = int(np.argmax(fg))
-    if fg.sum() == 0:
-        fg = dens.copy()
-    cdf = np.cumsum(fg) / max(fg.sum(), 1)
-    lo_d = d_centres[min(np.searchsorted(cdf, 0.02), len(cdf) - 1)]
-    hi_d = d_centres[min(np.searchsorted(cdf, 0.999), len(cdf) - 1)]
-    if fg[peak] > 0.25 * fg.sum():
-        lo_d = max(lo_d, d_centres[peak] + 0.5 * (d_edges[1] - d_edges[0]))
-    if hi_d <= lo_d:
-        lo_d, hi_d = d_edges[0], d_edges[-1]
-    gcdf = np.cumsum(hist.sum(0)) / max(hist.sum(), 1)
-    g90 = float(max(g_centres[min(np.searchsorted(gcdf, 0.90), len(gcdf) - 1)], g_edges[1]))
+    from tilecast.autotf import ramp_parameters
+    lo_d, hi_d, g90, d_edges, g_edges = ramp_parameters(index)
     dc = np.linspace(d_edges[0], d_edges[-1], 257)
     x = np.clip((dc - lo_d) / (hi_d - lo_d), 0.0, 1.0)
     op = np.where(dc > lo_d, 0.04 + 0.5 * x ** 1.5, 0.0)

@@ -123,10 +123,10 @@ def boundary_transfer_function(index, bins=AUTO_BINS, max_opacity=0.6, power=2.0
     return TransferFunction(table, d_range, g_range, name=name)
 
 
-def ramp_transfer_function(index, bins=AUTO_BINS, name="auto:ramp"):
-    """The earlier default (kept as it was): opacity rises over the densities that are not
-    background (between robust percentiles of the non-background histogram, from just above a
-    dominant air / soft-tissue peak) and is boosted on high gradient magnitude."""
+def ramp_parameters(index):
+    """What the ramp TF reads off the 2-D histogram: (lo_d, hi_d, g90, d_edges, g_edges), the robust
+    range of non-background densities (starting just above a dominant air / soft-tissue peak) and
+    the 90th percentile of gradient magnitude. bench/vtk_peer.py builds its separable TF from it."""
     hist = index.histogram.astype(np.float64)
     d_edges, g_edges = index.histogram_edges
     d_centres = 0.5 * (d_edges[:-1] + d_edges[1:])
@@ -148,6 +148,14 @@ def ramp_transfer_function(index, bins=AUTO_BINS, name="auto:ramp"):
         lo_d, hi_d = d_edges[0], d_edges[-1]
     gcdf = np.cumsum(hist.sum(0)) / max(hist.sum(), 1)
     g90 = max(g_centres[min(np.searchsorted(gcdf, 0.90), len(gcdf) - 1)], g_edges[1])
+    return lo_d, hi_d, float(g90), d_edges, g_edges
+
+
+def ramp_transfer_function(index, bins=AUTO_BINS, name="auto:ramp"):
+    """The earlier default (kept as it was): opacity rises over the densities that are not
+    background (between robust percentiles of the non-background histogram, from just above a
+    dominant air / soft-tissue peak) and is boosted on high gradient magnitude."""
+    lo_d, hi_d, g90, d_edges, g_edges = ramp_parameters(index)
     nd, ng = bins
     d_range = (float(d_edges[0]), float(d_edges[-1]))
     g_range = (float(g_edges[0]), float(g_edges[-1]))
