@@ -6,6 +6,7 @@ value goes to tc.Renderer(device=...) (a platform/device name substring or 'P:D'
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import sys
@@ -153,3 +154,22 @@ def pytest_terminal_summary(terminalreporter):
         cases = _COUNTS[kind]
         more = f", ..." if len(cases) > 4 else ""
         terminalreporter.write_line(f"{kind}: {len(cases)} ({', '.join(cases[:4])}{more})")
+
+
+@pytest.fixture
+def vol_json(tmp_path):
+    """A small uint8 raw volume with its JSON sidecar (anisotropic spacing), for CLI tests."""
+    rng = np.random.default_rng(7)
+    data = np.zeros((12, 13, 14), np.uint8)
+    data[3:9, 4:10, 2:12] = rng.integers(40, 255, size=(6, 6, 10), dtype=np.uint8)
+    (tmp_path / "v.raw").write_bytes(data.tobytes())
+    (tmp_path / "v.json").write_text(json.dumps({"shape_zyx": [12, 13, 14], "dtype": "uint8",
+                                                 "spacing_zyx": [1.0, 1.0, 1.5]}))
+    return tmp_path / "v.json"
+
+
+def run_cli(argv, capsys):
+    """tilecast's CLI in-process: (exit code, captured stdout/stderr)."""
+    from tilecast.cli import main
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr()

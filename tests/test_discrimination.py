@@ -33,6 +33,23 @@ def near_edge(v, lo, hi, n, tol=0.01):
     return 1 <= m <= n - 1 and abs(x - m) < tol
 
 
+def assert_classes_match_brute_force(got, boxes, alpha, eps, drange, grange, nd, ng):
+    """Never TRANSPARENT with a visible bin in the box, never DIFFUSE with an invisible one, and exact
+    for boxes away from bin edges. Returns how many boxes of each class were checked exactly."""
+    exact_seen = {TRANSPARENT: 0, SEMI_TRANSPARENT: 0, DIFFUSE: 0}
+    for box, c in zip(boxes, got):
+        any_vis, all_vis = brute_box_visibility(alpha, eps, box, drange, grange)
+        if any_vis:
+            assert c != TRANSPARENT, (box, c)
+        if not all_vis:
+            assert c != DIFFUSE, (box, c)
+        if not any(near_edge(v, *r, n) for v, r, n in zip(box, (drange, drange, grange, grange), (nd, nd, ng, ng))):
+            want = TRANSPARENT if not any_vis else (DIFFUSE if all_vis else SEMI_TRANSPARENT)
+            assert c == want, (box, c, want)
+            exact_seen[want] += 1
+    return exact_seen
+
+
 def brute_box_visibility(alpha, eps, box, drange, grange):
     """(any visible, all visible) over the bins of a (dmin, dmax, gmin, gmax) box, by loops."""
     nd, ng = alpha.shape
@@ -102,19 +119,7 @@ def test_classify_against_brute_force(nd, ng, eps, seed, drange, grange):
     got_d = tf.classify(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3], tf.discrimination_table(eps))
     assert np.array_equal(got, got_d)
     assert got.dtype == np.uint8 and got.shape == (len(boxes),)
-    exact_seen = {TRANSPARENT: 0, SEMI_TRANSPARENT: 0, DIFFUSE: 0}
-    for box, c in zip(boxes, got):
-        any_vis, all_vis = brute_box_visibility(alpha, eps, box, drange, grange)
-        if any_vis:
-            assert c != TRANSPARENT, (box, c)
-        if not all_vis:
-            assert c != DIFFUSE, (box, c)
-        away = not any(near_edge(v, *r, n) for v, r, n in
-                       zip(box, (drange, drange, grange, grange), (nd, nd, ng, ng)))
-        if away:
-            want = TRANSPARENT if not any_vis else (DIFFUSE if all_vis else SEMI_TRANSPARENT)
-            assert c == want, (box, c, want)
-            exact_seen[want] += 1
+    exact_seen = assert_classes_match_brute_force(got, boxes, alpha, eps, drange, grange, nd, ng)
     assert all(v > 0 for v in exact_seen.values()), exact_seen
     # scalar inputs work too
     b = boxes[0]

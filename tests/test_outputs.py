@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tilecast.cli import main
 from tilecast.errors import RenderOptionError
 from tilecast.frame import Frame, parse_colour, png_bytes, quantise
 
@@ -179,20 +178,7 @@ def test_parse_colour_refuses(text):
 
 # ------------------------------------------------------------------------------------------- CLI
 
-@pytest.fixture
-def vol_json(tmp_path):
-    rng = np.random.default_rng(7)
-    data = np.zeros((12, 13, 14), np.uint8)
-    data[3:9, 4:10, 2:12] = rng.integers(40, 255, size=(6, 6, 10), dtype=np.uint8)
-    (tmp_path / "v.raw").write_bytes(data.tobytes())
-    (tmp_path / "v.json").write_text(json.dumps({"shape_zyx": [12, 13, 14], "dtype": "uint8",
-                                                 "spacing_zyx": [1.0, 1.0, 1.5]}))
-    return tmp_path / "v.json"
-
-
-def run(argv, capsys):
-    code = main([str(a) for a in argv])
-    return code, capsys.readouterr()
+from conftest import run_cli as run  # noqa: E402
 
 
 def test_cli_outputs_agree_with_the_float_image(vol_json, tmp_path, capsys):

@@ -13,7 +13,7 @@ from tilecast.errors import TransferFunctionError
 from tilecast.transfer import (DIFFUSE, SEMI_TRANSPARENT, TRANSPARENT, TransferFunction, auto_transfer_function,
                                gradient_ramp, piecewise_table)
 
-from test_discrimination import brute_box_visibility, near_edge, random_boxes
+from test_discrimination import assert_classes_match_brute_force, brute_box_visibility, random_boxes
 
 # Ranges and bins chosen so that bin centres fall on i + 0.5 (density) and j + 0.5 (gradient).
 DR, GR, BINS = [0, 100], [0, 50], [100, 50]
@@ -398,15 +398,7 @@ def test_discrimination_exact_for_random_widget_sets(seed):
             assert D[i + 1, j + 1] == vis[:i + 1, :j + 1].sum()
     boxes = random_boxes(rng, 600, drange, grange, nd, ng)
     got = tf.classify(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3], epsilon=eps)
-    for box, c in zip(boxes, got):
-        any_vis, all_vis = brute_box_visibility(alpha, eps, box, drange, grange)
-        if any_vis:
-            assert c != TRANSPARENT, (box, c)
-        if not all_vis:
-            assert c != DIFFUSE, (box, c)
-        if not any(near_edge(v, *r, n) for v, r, n in zip(box, (drange, drange, grange, grange), (nd, nd, ng, ng))):
-            want = TRANSPARENT if not any_vis else (DIFFUSE if all_vis else SEMI_TRANSPARENT)
-            assert c == want, (box, c, want)
+    assert_classes_match_brute_force(got, boxes, alpha, eps, drange, grange, nd, ng)
 
 
 @pytest.mark.parametrize("kind", ["opacity", "points", "table"])
