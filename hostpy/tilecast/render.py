@@ -104,6 +104,7 @@ class Renderer:
         self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir)
         self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
         idx = self.index
+        check_index(idx)
         self._bufs = {
             "brick_density": self.rt.to_device(idx.brick_density),
             "brick_gradient": self.rt.to_device(idx.brick_gradient),
@@ -242,30 +243,37 @@ def _scale_rounded_up(scale):
     return np.nextafter(s32, np.float32(np.inf)) if float(s32) < scale else s32
 
 
+def _require(ok, what):
+    if not ok:
+        raise TilecastError(f"internal consistency check failed before launch: {what}")
+
+
+def check_index(index):
+    """The brick ids the kernel reads through brick_of, once per loaded index (a corrupt cache
+    raises here instead of reading out of bounds on the device)."""
+    nb = index.n_bricks
+    _require(index.brick_of.max(initial=-1) < nb and index.brick_of.min(initial=-1) >= -1
+             and index.brick_density.shape[0] == nb and index.brick_gradient.shape[0] == nb, "brick ids")
+
+
 def check_launch_inputs(index, cls, lists, ztiles, tasks):
-    """Every index the kernel derives from host data, checked before launch, so that a corrupt
-    cache or a Phase I bug raises here instead of reading out of bounds on the device."""
-    def require(ok, what):
-        if not ok:
-            raise TilecastError(f"internal consistency check failed before launch: {what}")
+    """Every index the kernel derives from this frame's host data, checked before launch, so that a
+    Phase I bug raises here instead of reading out of bounds on the device."""
     off = lists.offsets
     n_tiles = lists.tiles_x * lists.tiles_y
-    require(off.shape == (n_tiles + 1,) and off[0] == 0 and off[-1] == lists.entries.size
-            and (np.diff(off) >= 0).all(), "tile list offsets")
-    require(lists.entries.size == 0 or (lists.entries.min() >= 0 and lists.entries.max() < lists.blocks.size),
-            "block ids on tile lists")
+    _require(off.shape == (n_tiles + 1,) and off[0] == 0 and off[-1] == lists.entries.size
+             and (np.diff(off) >= 0).all(), "tile list offsets")
+    _require(lists.entries.size == 0 or (lists.entries.min() >= 0 and lists.entries.max() < lists.blocks.size),
+             "block ids on tile lists")
     size_xyz = np.array(index.shape[::-1]) - 1
     b = lists.blocks
-    require(b.size == 0 or ((b["lo"] >= 0).all() and (b["hi"] <= size_xyz).all() and (b["lo"] <= b["hi"]).all()),
-            "block boxes inside the volume")
-    require(np.array_equal(np.sort(ztiles), np.arange(ztiles.size)), "Z-ordered fine tiles form a permutation")
-    require(tasks.size == 0 or (tasks[0, 0] == 0 and tasks[-1, 1] == ztiles.size
-                                and (tasks[1:, 0] == tasks[:-1, 1]).all() and (tasks[:, 1] > tasks[:, 0]).all()),
-            "task ranges cover the fine tiles")
-    nb = index.n_bricks
-    require(index.brick_of.max(initial=-1) < nb and index.brick_of.min(initial=-1) >= -1
-            and index.brick_density.shape[0] == nb and index.brick_gradient.shape[0] == nb, "brick ids")
-    require(cls.subcube_mask.size == index.brick_of.size, "subcube masks")
+    _require(b.size == 0 or ((b["lo"] >= 0).all() and (b["hi"] <= size_xyz).all() and (b["lo"] <= b["hi"]).all()),
+             "block boxes inside the volume")
+    _require(np.array_equal(np.sort(ztiles), np.arange(ztiles.size)), "Z-ordered fine tiles form a permutation")
+    _require(tasks.size == 0 or (tasks[0, 0] == 0 and tasks[-1, 1] == ztiles.size
+                                 and (tasks[1:, 0] == tasks[:-1, 1]).all() and (tasks[:, 1] > tasks[:, 0]).all()),
+             "task ranges cover the fine tiles")
+    _require(cls.subcube_mask.size == index.brick_of.size, "subcube masks")
 
 
 def _fine_tile_weights(lists, fine_x, fine_y):
