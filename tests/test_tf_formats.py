@@ -10,10 +10,36 @@ import pytest
 
 import tilecast as tc
 from tilecast.errors import TransferFunctionError
-from tilecast.transfer import (DIFFUSE, SEMI_TRANSPARENT, TRANSPARENT, TransferFunction, auto_transfer_function,
-                               gradient_ramp, piecewise_table)
+from tilecast.transfer import _check_range as check_range
+from tilecast.transfer import DIFFUSE, SEMI_TRANSPARENT, TRANSPARENT, TransferFunction, auto_transfer_function
 
 from test_discrimination import assert_classes_match_brute_force, brute_box_visibility, random_boxes
+
+
+# The 1-D table builders tilecast had before the JSON format moved to tfspec.py, kept here as the
+# fixed reference that the old "points" / "gradient_ramp" files must still reproduce.
+
+def piecewise_table(points, density_range, bins=256, name="tf"):
+    """(bins, 1, 4) table from control points [[density, r, g, b, a], ...] sampled at bin centres."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 5 or len(pts) < 1:
+        raise TransferFunctionError(f"{name}: 'points' must be a list of [density, r, g, b, a], got shape {pts.shape}")
+    pts = pts[np.argsort(pts[:, 0], kind="stable")]
+    lo, hi = check_range(f"{name}: density_range", density_range)
+    centres = lo + (np.arange(int(bins)) + 0.5) * (hi - lo) / int(bins)
+    table = np.stack([np.interp(centres, pts[:, 0], pts[:, c]) for c in range(1, 5)], axis=-1)
+    return table[:, None, :]
+
+
+def gradient_ramp(table, gradient_range, ramp, gbins=64, name="tf"):
+    """Multiply the opacity of a 1-D table by a 0 -> 1 linear ramp over gradient magnitude [g0, g1]."""
+    g0, g1 = check_range(f"{name}: gradient_ramp", ramp)
+    lo, hi = check_range(f"{name}: gradient_range", gradient_range)
+    centres = lo + (np.arange(int(gbins)) + 0.5) * (hi - lo) / int(gbins)
+    w = np.clip((centres - g0) / (g1 - g0), 0.0, 1.0)
+    out = np.repeat(table[:, :1, :], int(gbins), axis=1).copy()
+    out[..., 3] *= w[None, :]
+    return out
 
 # Ranges and bins chosen so that bin centres fall on i + 0.5 (density) and j + 0.5 (gradient).
 DR, GR, BINS = [0, 100], [0, 50], [100, 50]

@@ -77,16 +77,7 @@ class Classification:
                 frontier = kids[(kids < shape).all(axis=1)]
         level = np.concatenate(levels)
         coord = np.concatenate(coords)
-        lo, hi = np.empty((0, 3), np.int64), np.empty((0, 3), np.int64)
-        los, his = [], []
-        for l in np.unique(level):
-            sel = level == l
-            a, b = index.box_of_level(int(l), coord[sel])
-            los.append((np.flatnonzero(sel), a, b))
-        lo = np.empty((level.size, 3), np.int64)
-        hi = np.empty((level.size, 3), np.int64)
-        for where, a, b in los:
-            lo[where], hi[where] = a, b
+        lo, hi = index.box_of_level(level, coord)
         kind = np.where(level == depth, BLOCK_SUBCUBE, BLOCK_DIFFUSE_NODE).astype(np.int32)
         return {"level": level, "coord": coord, "lo": lo, "hi": hi, "kind": kind,
                 "weight": block_weight(lo, hi)}

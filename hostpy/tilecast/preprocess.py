@@ -135,8 +135,10 @@ class VolumeIndex:
                 "brick_share": bricks / self.data_nbytes}
 
     def box_of_level(self, level, coords_zyx):
-        """Cell-space boxes (lo, hi) in x,y,z order of nodes at `level` given (N, 3) z,y,x node coords."""
-        span = (1 << (self.depth - level)) * self.subcube
+        """Cell-space boxes (lo, hi) in x,y,z order of nodes at `level` (one level, or one per node)
+        given (N, 3) z,y,x node coords."""
+        span = np.left_shift(1, self.depth - np.asarray(level, np.int64)) * self.subcube
+        span = span[:, None] if span.ndim else span
         nmax = np.array(self.shape[::-1]) - 1                      # last vertex per x,y,z
         c = np.asarray(coords_zyx)[:, ::-1].astype(np.int64)
         lo = c * span

@@ -123,29 +123,6 @@ def _bins(values, rng, n, guard):
     return np.clip(np.floor(x), 0, n - 1).astype(np.int64)
 
 
-def piecewise_table(points, density_range, bins=256, name="tf"):
-    """(bins, 1, 4) table from control points [[density, r, g, b, a], ...] sampled at bin centres."""
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 5 or len(pts) < 1:
-        raise TransferFunctionError(f"{name}: 'points' must be a list of [density, r, g, b, a], got shape {pts.shape}")
-    pts = pts[np.argsort(pts[:, 0], kind="stable")]
-    lo, hi = _check_range(f"{name}: density_range", density_range)
-    centres = lo + (np.arange(int(bins)) + 0.5) * (hi - lo) / int(bins)
-    table = np.stack([np.interp(centres, pts[:, 0], pts[:, c]) for c in range(1, 5)], axis=-1)
-    return table[:, None, :]
-
-
-def gradient_ramp(table, gradient_range, ramp, gbins=64, name="tf"):
-    """Multiply the opacity of a 1-D table by a 0 -> 1 linear ramp over gradient magnitude [g0, g1]."""
-    g0, g1 = _check_range(f"{name}: gradient_ramp", ramp)
-    lo, hi = _check_range(f"{name}: gradient_range", gradient_range)
-    centres = lo + (np.arange(int(gbins)) + 0.5) * (hi - lo) / int(gbins)
-    w = np.clip((centres - g0) / (g1 - g0), 0.0, 1.0)
-    out = np.repeat(table[:, :1, :], int(gbins), axis=1).copy()
-    out[..., 3] *= w[None, :]
-    return out
-
-
 def auto_transfer_function(index, method="boundary", bins=(256, 64)):
     """A transfer function derived from a VolumeIndex's 2-D histogram (density x gradient magnitude):
     method "boundary" (Kindlmann-Durkin-style boundary emphasis: opacity on the arches of the
