@@ -26,7 +26,7 @@ typedef struct {
     float density_scale;
     float gradient_lo;
     float gradient_scale;
-    float background;
+    float gradient_unit;    // world gradient magnitude per brick gradient step
     int width;
     int height;
     int tiles_x;

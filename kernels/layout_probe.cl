@@ -14,7 +14,7 @@ __kernel void layout_probe(__global int* out)
     out[i++] = OFF(FrameParams, tan_y); out[i++] = OFF(FrameParams, delta); out[i++] = OFF(FrameParams, ert);
     out[i++] = OFF(FrameParams, density_lo); out[i++] = OFF(FrameParams, density_scale);
     out[i++] = OFF(FrameParams, gradient_lo); out[i++] = OFF(FrameParams, gradient_scale);
-    out[i++] = OFF(FrameParams, background); out[i++] = OFF(FrameParams, width); out[i++] = OFF(FrameParams, height);
+    out[i++] = OFF(FrameParams, gradient_unit); out[i++] = OFF(FrameParams, width); out[i++] = OFF(FrameParams, height);
     out[i++] = OFF(FrameParams, tiles_x); out[i++] = OFF(FrameParams, fine_x); out[i++] = OFF(FrameParams, n_fine);
     out[i++] = OFF(FrameParams, n_tasks); out[i++] = OFF(FrameParams, k); out[i++] = OFF(FrameParams, nd);
     out[i++] = OFF(FrameParams, ng); out[i++] = OFF(FrameParams, size); out[i++] = OFF(FrameParams, grid);

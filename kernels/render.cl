@@ -2,7 +2,7 @@
 // Z-ordered fine tiles, from an atomic counter; each work-item casts the ray of one pixel of the
 // fine tile through its 2x2 tile's block list, then, if the list was full and the ray is not yet
 // opaque, on through the subcube grid, skipping subcubes the TF makes transparent.
-// Compile-time: SUBCUBE, LOG2_SUBCUBE, DENSITY_T, FINE (fine tile side in pixels).
+// Compile-time: SUBCUBE, LOG2_SUBCUBE, DENSITY_T, GRAD_T, FINE (fine tile side in pixels).
 #include "layout.h"
 #include "sampling.h"
 
@@ -13,7 +13,7 @@ inline float safe_inverse(float d) { return 1.0f / (d < 0.0f ? (d > -1e-20f ? -1
 __kernel __attribute__((reqd_work_group_size(GROUP_SIZE, 1, 1)))
 void render(__constant FrameParams* fp,
             __global const DENSITY_T* brick_density,
-            __global const float* brick_gradient,
+            __global const GRAD_T* brick_gradient,
             __global const int* brick_of,
             __global const ulong* subcube_mask,
             __global const float* subcube_range,
@@ -103,8 +103,7 @@ void render(__constant FrameParams* fp,
 #if BLEND != 0
             // Intensity projections see every sample: no lists, no early termination.
             if (!done) {
-                project_walk(&r, i_next, i_last, delta, inv_delta, fp, brick_density, brick_gradient, brick_of,
-                             subcube_range);
+                project_walk(&r, i_next, i_last, delta, inv_delta, fp, VOLUME_ARGS);
                 if (BLEND == 1 ? r.best_d > -INFINITY : r.best_d < INFINITY) {
                     __global const float* e = tf_entry(r.best_d, r.best_g, fp, table);
                     r.cr = e[0]; r.cg = e[1]; r.cb = e[2]; r.ca = e[3];
@@ -139,24 +138,22 @@ void render(__constant FrameParams* fp,
                 }
 #if PREINT
                 if (ia > r.prev_i + 1 &&
-                    pi_leave(&r, r.prev_i + 1, i_last, delta, ert, fp, brick_density, brick_gradient, brick_of, table)) {
+                    pi_leave(&r, r.prev_i + 1, i_last, delta, ert, fp, VOLUME_ARGS, table)) {
                     done = 1;
                     break;
                 }
 #endif
                 if (b->kind == BLOCK_SUBCUBE)
                     done = march_subcube(&r, b->lo[0] >> LOG2_SUBCUBE, b->lo[1] >> LOG2_SUBCUBE,
-                                         b->lo[2] >> LOG2_SUBCUBE, ia, ib, delta, ert, fp, brick_density,
-                                         brick_gradient, brick_of, subcube_mask, table);
+                                         b->lo[2] >> LOG2_SUBCUBE, ia, ib, delta, ert, fp, VOLUME_ARGS, subcube_mask, table);
                 else  // a diffuse node, traversed as a grid of subcubes
-                    done = walk_subcubes(&r, ia, ib, delta, inv_delta, ert, fp, brick_density, brick_gradient,
-                                         brick_of, subcube_mask, table);
+                    done = walk_subcubes(&r, ia, ib, delta, inv_delta, ert, fp, VOLUME_ARGS, subcube_mask, table);
                 i_next = ib + 1;
             }
 #if PREINT
             // A list that is not full ends the ray's visible part: close its last segment.
             if (!done && e1 - e0 < fp->k)
-                done = pi_leave(&r, r.prev_i + 1, i_last, delta, ert, fp, brick_density, brick_gradient, brick_of,
+                done = pi_leave(&r, r.prev_i + 1, i_last, delta, ert, fp, VOLUME_ARGS,
                                 table);
 #endif
             comp_k += r.comp;
@@ -166,8 +163,7 @@ void render(__constant FrameParams* fp,
 
             // Beyond k: only a full list can have missed blocks, all of them behind its last one.
             if (BLEND == 0 && !done && e1 - e0 >= fp->k && i_next <= i_last) {
-                walk_subcubes(&r, i_next, i_last, delta, inv_delta, ert, fp, brick_density, brick_gradient,
-                              brick_of, subcube_mask, table);
+                walk_subcubes(&r, i_next, i_last, delta, inv_delta, ert, fp, VOLUME_ARGS, subcube_mask, table);
                 comp_b += r.comp;
                 trav_b += r.trav;
             }

@@ -28,6 +28,13 @@
 #define JIT(r) 0.0f
 #endif
 
+// The volume as the kernels see it: bricks of vertex densities (DENSITY_T) and gradient magnitudes
+// (GRAD_T steps of fp->gradient_unit) for the subcubes that vary, brick ids per subcube (< 0: constant
+// subcube), and per-subcube density min/max (a constant subcube's value is its min).
+#define VOLUME_PARAMS __global const DENSITY_T* brick_density, __global const GRAD_T* brick_gradient, \
+                      __global const int* brick_of, __global const float* subcube_range
+#define VOLUME_ARGS brick_density, brick_gradient, brick_of, subcube_range
+
 #define BRICK_SIDE (SUBCUBE + 1)
 #define BRICK_VERTS (BRICK_SIDE * BRICK_SIDE * BRICK_SIDE)
 #define HALF_SUBCUBE (SUBCUBE / 2)
@@ -176,8 +183,7 @@ inline int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_delta
 // Density and gradient at sample i wherever it lies (the pre-integrated walks need the sample just
 // outside a skipped stretch).
 inline void value_at(Ray* r, int i, float delta, __constant FrameParams* fp,
-                     __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                     __global const int* brick_of, float* d, float* g)
+                     VOLUME_PARAMS, float* d, float* g)
 {
     float t = ((float)i + JIT(r)) * delta;
     float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
@@ -190,31 +196,31 @@ inline void value_at(Ray* r, int i, float delta, __constant FrameParams* fp,
     cy = cy > fp->size[1] - 2 ? fp->size[1] - 2 : cy;
     cz = cz > fp->size[2] - 2 ? fp->size[2] - 2 : cz;
     int sx = cx >> LOG2_SUBCUBE, sy = cy >> LOG2_SUBCUBE, sz = cz >> LOG2_SUBCUBE;
-    int brick = brick_of[(sz * fp->grid[1] + sy) * fp->grid[0] + sx];
+    const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
+    int brick = brick_of[sub];
     if (brick < 0) {
-        *d = fp->background;
+        *d = subcube_range[2 * sub];
         *g = 0.0f;
         return;
     }
     float fx = px - (float)cx, fy = py - (float)cy, fz = pz - (float)cz;
-    int o = brick * BRICK_VERTS + (((cz & (SUBCUBE - 1)) * BRICK_SIDE + (cy & (SUBCUBE - 1))) * BRICK_SIDE
+    size_t o = (size_t)brick * BRICK_VERTS + (((cz & (SUBCUBE - 1)) * BRICK_SIDE + (cy & (SUBCUBE - 1))) * BRICK_SIDE
                                    + (cx & (SUBCUBE - 1)));
     __global const DENSITY_T* D = brick_density + o;
-    __global const float* G = brick_gradient + o;
+    __global const GRAD_T* G = brick_gradient + o;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     *d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
                (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
-    *g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+    *g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz) * fp->gradient_unit;
 }
 
 // Composites the segment from the known previous sample to sample i with value (d, g), fetching
 // sample i-1 first when the walk skipped it. Returns 1 once the ray is opaque.
 inline int pi_sample(Ray* r, int i, float d, float g, float delta, float ert, __constant FrameParams* fp,
-                     __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                     __global const int* brick_of, __global const float* table)
+                     VOLUME_PARAMS, __global const float* table)
 {
     if (r->prev_i != i - 1 && i > r->first_i) {
-        value_at(r, i - 1, delta, fp, brick_density, brick_gradient, brick_of, &r->prev_d, &r->prev_g);
+        value_at(r, i - 1, delta, fp, VOLUME_ARGS, &r->prev_d, &r->prev_g);
         r->prev_i = i - 1;
     }
     int has_segment = r->prev_i == i - 1;
@@ -238,14 +244,13 @@ inline int pi_sample(Ray* r, int i, float d, float g, float delta, float ert, __
 
 // Before the walk skips from sample i on: the segment into the skipped stretch still counts.
 inline int pi_leave(Ray* r, int i, int i_last, float delta, float ert, __constant FrameParams* fp,
-                    __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                    __global const int* brick_of, __global const float* table)
+                    VOLUME_PARAMS, __global const float* table)
 {
     if (r->prev_i != i - 1 || i > i_last || i <= r->first_i)
         return 0;
     float d, g;
-    value_at(r, i, delta, fp, brick_density, brick_gradient, brick_of, &d, &g);
-    return pi_sample(r, i, d, g, delta, ert, fp, brick_density, brick_gradient, brick_of, table);
+    value_at(r, i, delta, fp, VOLUME_ARGS, &d, &g);
+    return pi_sample(r, i, d, g, delta, ert, fp, VOLUME_ARGS, table);
 }
 #endif
 
@@ -253,21 +258,21 @@ inline int pi_leave(Ray* r, int i, int i_last, float delta, float ert, __constan
 // ray is opaque (A >= ert).
 inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta, float ert,
                          __constant FrameParams* fp,
-                         __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                         __global const int* brick_of, __global const ulong* subcube_mask,
+                         VOLUME_PARAMS, __global const ulong* subcube_mask,
                          __global const float* table)
 {
     const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
     const ulong mask = subcube_mask[sub];
     const int brick = brick_of[sub];
     if (brick < 0) {
-        // A background subcube the TF shows: every sample is (background, 0).
+        // A constant subcube the TF shows: every sample is (its value, 0).
+        const float value = subcube_range[2 * sub];
 #if PREINT
         for (int i = ia; i <= ib; ++i)
-            if (pi_sample(r, i, fp->background, 0.0f, delta, ert, fp, brick_density, brick_gradient, brick_of, table))
+            if (pi_sample(r, i, value, 0.0f, delta, ert, fp, VOLUME_ARGS, table))
                 return 1;
 #else
-        __global const float* e = tf_entry(fp->background, 0.0f, fp, table);
+        __global const float* e = tf_entry(value, 0.0f, fp, table);
         for (int i = ia; i <= ib; ++i) {
             composite_entry(r, e);
             r->comp++;
@@ -278,8 +283,8 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
         return 0;
     }
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
-    __global const DENSITY_T* D0 = brick_density + brick * BRICK_VERTS;
-    __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
+    __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
+    __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
         int cx, cy, cz;
@@ -295,13 +300,14 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
 #endif
         int o = (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
         __global const DENSITY_T* D = D0 + o;
-        __global const float* G = G0 + o;
+        __global const GRAD_T* G = G0 + o;
         float v000 = (float)D[0], v001 = (float)D[1], v010 = (float)D[Y], v011 = (float)D[Y + 1];
         float v100 = (float)D[Z], v101 = (float)D[Z + 1], v110 = (float)D[Z + Y], v111 = (float)D[Z + Y + 1];
         float d = lerp3(v000, v001, v010, v011, v100, v101, v110, v111, fx, fy, fz);
-        float g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+        float g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz)
+                  * fp->gradient_unit;
 #if PREINT
-        if (pi_sample(r, i, d, g, delta, ert, fp, brick_density, brick_gradient, brick_of, table))
+        if (pi_sample(r, i, d, g, delta, ert, fp, VOLUME_ARGS, table))
             return 1;
         continue;
 #endif
@@ -348,8 +354,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
 // each and are leapt over; the others are marched. Returns 1 once the ray is opaque.
 inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, float ert,
                          __constant FrameParams* fp,
-                         __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                         __global const int* brick_of, __global const ulong* subcube_mask,
+                         VOLUME_PARAMS, __global const ulong* subcube_mask,
                          __global const float* table)
 {
     int i = ia;
@@ -359,12 +364,11 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         if (subcube_mask[sub] == 0UL) {
 #if PREINT
-            if (pi_leave(r, i, ib, delta, ert, fp, brick_density, brick_gradient, brick_of, table))
+            if (pi_leave(r, i, ib, delta, ert, fp, VOLUME_ARGS, table))
                 return 1;
 #endif
             r->trav++;
-        } else if (march_subcube(r, sx, sy, sz, i, ie, delta, ert, fp, brick_density, brick_gradient,
-                                 brick_of, subcube_mask, table)) {
+        } else if (march_subcube(r, sx, sy, sz, i, ie, delta, ert, fp, VOLUME_ARGS, subcube_mask, table)) {
             return 1;
         }
         i = ie + 1;
@@ -376,13 +380,12 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
 // (sx, sy, sz): keeps the first extreme density along the ray and its gradient.
 inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta,
                             __constant FrameParams* fp,
-                            __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                            __global const int* brick_of)
+                            VOLUME_PARAMS)
 {
     const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
     const int brick = brick_of[sub];
     if (brick < 0) {
-        float d = fp->background;
+        float d = subcube_range[2 * sub];
         if (BLEND == 1 ? d > r->best_d : d < r->best_d) {
             r->best_d = d;
             r->best_g = 0.0f;
@@ -391,8 +394,8 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
         return;
     }
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
-    __global const DENSITY_T* D0 = brick_density + brick * BRICK_VERTS;
-    __global const float* G0 = brick_gradient + brick * BRICK_VERTS;
+    __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
+    __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
         int cx, cy, cz;
@@ -403,9 +406,10 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
                         (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
         r->comp++;
         if (BLEND == 1 ? d > r->best_d : d < r->best_d) {
-            __global const float* G = G0 + (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
+            __global const GRAD_T* G = G0 + (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
             r->best_d = d;
-            r->best_g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz);
+            r->best_g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz)
+                        * fp->gradient_unit;
         }
     }
 }
@@ -413,8 +417,7 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
 // Intensity projection over samples ia..ib through the subcube grid, leaping every subcube whose
 // density range cannot beat the extreme found so far.
 inline void project_walk(Ray* r, int ia, int ib, float delta, float inv_delta, __constant FrameParams* fp,
-                         __global const DENSITY_T* brick_density, __global const float* brick_gradient,
-                         __global const int* brick_of, __global const float* subcube_range)
+                         VOLUME_PARAMS)
 {
     int i = ia;
     while (i <= ib) {
@@ -425,7 +428,7 @@ inline void project_walk(Ray* r, int ia, int ib, float delta, float inv_delta, _
         if (BLEND == 1 ? hi <= r->best_d : lo >= r->best_d)
             r->trav++;
         else
-            project_subcube(r, sx, sy, sz, i, ie, delta, fp, brick_density, brick_gradient, brick_of);
+            project_subcube(r, sx, sy, sz, i, ie, delta, fp, VOLUME_ARGS);
         i = ie + 1;
     }
 }

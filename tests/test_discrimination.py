@@ -267,16 +267,18 @@ def test_subcube_mask_transparent_leaves_are_empty(field, B, eps, bg_visible, se
     if pts:
         p = np.concatenate(pts)
         owner = np.concatenate(owners)
-        a = tf_alpha(tf, trilinear(data.astype(np.float64), p), trilinear(grad, p))
+        # the kernel samples the index's gradient field, quantised to steps of gradient_unit
+        grad_q = np.rint(grad / idx.gradient_unit) * np.float32(idx.gradient_unit)
+        a = tf_alpha(tf, trilinear(data.astype(np.float64), p), trilinear(grad_q, p))
         bad = np.flatnonzero(a > eps)
         assert bad.size == 0, [(divmod(int(owner[i]), L), p[i], a[i]) for i in bad[:5]]
-    # background subcubes: all leaves or none, by the class of (bg, bg, 0, 0)
-    bgsub = (idx.brick_of < 0).reshape(-1)
-    assert bgsub.any() or B == 8
+    # constant subcubes (no brick): all leaves or none, by the TF at (their value, gradient 0)
+    const = (idx.brick_of < 0).reshape(-1)
+    assert const.any() or B == 8
     full = np.uint64((1 << L) - 1)
-    want_bg = full if alpha_tab[0, 0] > eps else np.uint64(0)
-    assert (mask[bgsub] == want_bg).all()
-    assert (cls.background_class != TRANSPARENT) == bool(alpha_tab[0, 0] > eps)
+    value = idx.bono_levels[-1].reshape(-1, 4)[const, 0]
+    want = np.where(tf_alpha(tf, value, np.zeros_like(value)) > eps, full, np.uint64(0))
+    assert np.array_equal(mask[const], want)
 
 
 @pytest.mark.parametrize("B", [4, 8])

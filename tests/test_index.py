@@ -1,6 +1,7 @@
-"""Preprocessing (Wang & JaJa 3.1) against brute force: bricks, background subcubes, subcube octrees,
-the BONO tree, the histogram and the on-disk cache. Every min/max is compared exactly with a
-min/max recomputed from the raw voxels and an independently written gradient."""
+"""Preprocessing (Wang & JaJa 3.1) against brute force: bricks, constant subcubes, subcube octrees,
+the BONO tree, the histogram, slab-wise building and the on-disk cache. Every min/max is compared
+exactly with a min/max recomputed from the raw voxels and an independently written gradient,
+quantised to the index's documented uint16 steps."""
 import json
 import shutil
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 import tilecast as tc
 from tilecast.errors import RenderOptionError
-from tilecast.preprocess import HIST_BINS, build_index
+from tilecast.preprocess import GRADIENT_STEPS, HIST_BINS, _build, build_index
 
 SHAPE = (20, 23, 17)            # z, y, x
 SPACING = (2.0, 1.0, 0.5)       # sz, sy, sx (exact binary fractions: gradients reproduce bit for bit)
@@ -41,7 +42,7 @@ def make_data(kind="uint8", seed=7):
         return d, 0
     d[:11, :13, :10] = bg                # >= one whole subcube + 1 vertex margin: background subcubes
     d[14:19, 0:9, 12:17] = bg            # background reaching the volume border
-    d[9:18, 15:23, 0:5] = d.flat[5] if kind != "uint8" else 77  # constant, not background
+    d[9:18, 15:23, 0:6] = 77             # constant, not background
     d[3:4, 17:22, 8:15] = bg             # a slab: all-bg windows with non-zero gradient
     flat = rng.choice(d.size, 40, replace=False)
     d.reshape(-1)[flat] = bg
@@ -113,18 +114,37 @@ def built(request, volume):
     vol, data, bg, main = volume
     B = request.param
     idx = build_index(vol, subcube=B, cache=False)
-    grad = brute_gradient(data, SPACING)
-    return idx, vol, data, bg, grad, B, main   # main: one of the volumes built to exercise every case
+    steps, grad = quantised(brute_gradient(data, SPACING), idx)
+    return idx, vol, data, bg, grad, B, main, steps   # main: one of the volumes built to exercise every case
+
+
+def gradient_unit(data, spacing):
+    """The documented step: the largest possible difference quotient over 65535 steps."""
+    span = float(data.max()) - float(data.min())
+    bound = span * np.sqrt(sum(1.0 / s ** 2 for s in spacing))
+    return np.float32(bound / 65535) if bound > 0 else np.float32(1.0)
+
+
+def quantised(grad, idx):
+    unit = np.float32(idx.gradient_unit)
+    steps = np.minimum(np.rint(grad / unit), GRADIENT_STEPS).astype(np.uint16)
+    return steps, steps.astype(np.float32) * unit
 
 
 def test_gradient_matches_independent_differences(built):
-    idx, vol, data, bg, grad, B, main = built
+    idx, vol, data, bg, grad, B, main, steps = built
+    exact = brute_gradient(data, SPACING)
     g64 = brute_gradient64(data, SPACING)
-    np.testing.assert_allclose(grad, g64, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(exact, g64, rtol=1e-5, atol=1e-3)
+    unit = gradient_unit(data, SPACING)
+    assert np.float32(idx.gradient_unit) == unit
+    assert (exact <= np.float32(GRADIENT_STEPS) * unit * (1 + 1e-6)).all()   # the bound holds
+    # half a step, plus the float32 rounding of step * unit
+    assert (np.abs(grad.astype(np.float64) - exact) <= 0.5 * unit + 2.5e-7 * exact).all()
 
 
 def test_grid_and_bricks(built):
-    idx, vol, data, bg, grad, B, main = built
+    idx, vol, data, bg, grad, B, main, steps = built
     nz, ny, nx = data.shape
     G = tuple(-(-(n - 1) // B) for n in data.shape)
     assert idx.grid == G
@@ -139,8 +159,8 @@ def test_grid_and_bricks(built):
     assert np.array_equal(idx.brick_of.reshape(-1)[idx.brick_subcube], np.arange(nb))
     assert (idx.brick_of >= 0).sum() == nb
     assert idx.brick_of.min() >= -1
-    n_windows_all_bg_with_gradient = 0
-    n_background = 0
+    n_windows_constant_with_gradient = 0
+    n_constant = n_constant_not_bg = 0
     for sz in range(G[0]):
         for sy in range(G[1]):
             for sx in range(G[2]):
@@ -149,28 +169,30 @@ def test_grid_and_bricks(built):
                 iy = np.minimum(sy * B + np.arange(B + 1), ny - 1)
                 ix = np.minimum(sx * B + np.arange(B + 1), nx - 1)
                 wd = data[np.ix_(iz, iy, ix)]
-                wg = grad[np.ix_(iz, iy, ix)]
-                all_bg = bool((wd == data.dtype.type(bg)).all())
-                is_bg = all_bg and bool((wg == 0).all())
-                n_background += is_bg
-                n_windows_all_bg_with_gradient += all_bg and not is_bg
+                wq = steps[np.ix_(iz, iy, ix)]
+                all_same = bool((wd == wd.flat[0]).all())
+                is_const = all_same and bool((wq == 0).all())
+                n_constant += is_const
+                n_constant_not_bg += is_const and wd.flat[0] != data.dtype.type(bg)
+                n_windows_constant_with_gradient += all_same and not is_const
                 lin = (sz * G[1] + sy) * G[2] + sx
                 b = idx.brick_of[sz, sy, sx]
-                if is_bg:
+                if is_const:
                     assert b == -1, (sz, sy, sx)
                     continue
                 assert b >= 0, (sz, sy, sx)
                 assert idx.brick_subcube[b] == lin
                 assert np.array_equal(idx.brick_density[b], wd), (sz, sy, sx)
-                assert np.array_equal(idx.brick_gradient[b], wg), (sz, sy, sx)
+                assert idx.brick_gradient.dtype == np.uint16
+                assert np.array_equal(idx.brick_gradient[b], wq), (sz, sy, sx)
     if main:                                  # the cases are exercised
-        assert n_background > 0
+        assert n_constant > 0
         if B == 4:
-            assert n_windows_all_bg_with_gradient > 0
+            assert n_windows_constant_with_gradient > 0 and n_constant_not_bg > 0
 
 
 def test_subcube_octrees(built):
-    idx, vol, data, bg, grad, B, main = built
+    idx, vol, data, bg, grad, B, main, steps = built
     nz, ny, nx = data.shape
     G = idx.grid
     levels = int(np.log2(B))                     # depth 0 (whole subcube) .. leaves of 2 cells
@@ -190,15 +212,11 @@ def test_subcube_octrees(built):
                         x = vrange(sx * B + lx * span, span, nx)
                         want = minmax(data, grad, z, y, x)
                         got = idx.octree[j][b, (lz * h + ly) * h + lx]
-                        # density exact; gradient as float16 rounded outward: never tighter, and
-                        # no looser than one float16 step
-                        assert np.array_equal(got[:2], want[:2]), (j, b, lz, ly, lx, got, want)
-                        assert got[2] <= want[2] and got[3] >= want[3], (j, b, got, want)
-                        assert np.allclose(got[2:], want[2:], rtol=2e-3, atol=1e-4), (j, b, got, want)
+                        assert np.array_equal(got, want), (j, b, lz, ly, lx, got, want)
 
 
 def test_bono_tree(built):
-    idx, vol, data, bg, grad, B, main = built
+    idx, vol, data, bg, grad, B, main, steps = built
     nz, ny, nx = data.shape
     G = idx.grid
     depth = int(np.ceil(np.log2(max(G)))) if max(G) > 1 else 0
@@ -218,20 +236,18 @@ def test_bono_tree(built):
         for c, a, b in zip(coords, lo, hi):
             want = minmax(data, grad, (a[2], b[2]), (a[1], b[1]), (a[0], b[0]))
             assert np.array_equal(lvl[tuple(c)], want), (l, c, lvl[tuple(c)], want)
-    # background subcubes enter the tree as (bg, bg, 0, 0)
+    # constant subcubes enter the tree as (value, value, 0, 0): the kernel samples them from there
     leaf = idx.bono_levels[-1]
-    bgmask = idx.brick_of < 0
-    assert bgmask.any() or not main
-    assert np.array_equal(leaf[bgmask], np.broadcast_to(np.float32([bg, bg, 0, 0]), (bgmask.sum(), 4)))
-    # and non-background subcubes agree with their octree root
+    const = idx.brick_of < 0
+    assert const.any() or not main
+    assert (leaf[const][:, 0] == leaf[const][:, 1]).all() and (leaf[const][:, 2:] == 0).all()
+    # and the others agree with their octree root
     root = idx.octree[0][:, 0]
-    exact = leaf.reshape(-1, 4)[idx.brick_subcube]
-    assert np.array_equal(exact[:, :2], root[:, :2])
-    assert (root[:, 2] <= exact[:, 2]).all() and (root[:, 3] >= exact[:, 3]).all()
+    assert np.array_equal(leaf.reshape(-1, 4)[idx.brick_subcube], root)
 
 
 def test_histogram(built):
-    idx, vol, data, bg, grad, B, main = built
+    idx, vol, data, bg, grad, B, main, steps = built
     assert idx.histogram.shape == HIST_BINS
     assert (idx.histogram >= 0).all()
     assert int(idx.histogram.sum()) == data.size
@@ -246,6 +262,24 @@ def test_histogram(built):
         bins = np.minimum(np.floor((data.astype(np.float64) - vmin) / (vmax - vmin) * HIST_BINS[0]),
                           HIST_BINS[0] - 1).astype(int)
         assert np.array_equal(idx.histogram.sum(axis=1), np.bincount(bins.ravel(), minlength=HIST_BINS[0]))
+    want, _, _ = np.histogram2d(data.reshape(-1).astype(np.float32), grad.reshape(-1), bins=HIST_BINS,
+                                range=[list(idx.hist_density_range), list(idx.hist_gradient_range)])
+    assert np.array_equal(idx.histogram, want.astype(np.int64))
+
+
+@pytest.mark.parametrize("B", [4, 8])
+@pytest.mark.parametrize("kind", ["uint8", "int16", "float32", "multiple"])
+def test_slabs_give_the_whole_volume_index(tmp_path, kind, B):
+    """One subcube layer per slab (the out-of-core path), from a memory-mapped file, builds exactly
+    the index of one slab over the in-memory volume."""
+    data, bg = make_data(kind)
+    path = tmp_path / "v.npy"
+    np.save(path, data)
+    mapped = np.load(path, mmap_mode="r")
+    whole = _build(tc.Volume(data, SPACING, background=bg), B)
+    layered = _build(tc.Volume(mapped, SPACING, background=bg), B, slab_budget=1)
+    assert isinstance(tc.Volume(mapped, SPACING).data, np.memmap)
+    assert_same_index(whole, layered)
 
 
 def test_bad_subcube_size():
@@ -276,7 +310,7 @@ def assert_same_index(a, b):
         assert aa[name].dtype == bb[name].dtype, name
         assert np.array_equal(aa[name], bb[name]), name
     for name in ("subcube", "shape", "spacing", "background", "dtype", "data_nbytes", "gradient_max",
-                 "value_range", "hist_density_range", "hist_gradient_range"):
+                 "gradient_unit", "value_range", "hist_density_range", "hist_gradient_range"):
         va, vb = getattr(a, name), getattr(b, name)
         assert (tuple(va) if isinstance(va, (list, tuple)) else va) == \
                (tuple(vb) if isinstance(vb, (list, tuple)) else vb), name

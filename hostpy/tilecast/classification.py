@@ -22,24 +22,23 @@ class Classification:
                                               np.full(mm.shape[:-1], g_hi), dtable)
         else:
             classify = lambda mm: tf.classify(mm[..., 0], mm[..., 1], mm[..., 2], mm[..., 3], dtable)
-        bg = index.background
-        bg_class = int(classify(np.array([bg, bg, 0.0, 0.0])))
-        self.background_class = bg_class
-
-        # Subcube leaves (2x2x2 cells) -> mask bit per leaf; background subcubes all-or-nothing.
-        leaves = index.octree[-1]                                # (nb, L, 4)
-        leaf_visible = classify(leaves) != TRANSPARENT           # (nb, L)
-        bits = np.left_shift(np.uint64(1), np.arange(leaves.shape[1], dtype=np.uint64))
-        brick_masks = (leaf_visible.astype(np.uint64) * bits).sum(axis=1, dtype=np.uint64)
+        # Constant subcubes (no brick) show all of their leaves or none, by the class of their
+        # (value, value, 0, 0) BONO leaf; the others get a bit per non-transparent leaf (2x2x2 cells).
+        levels = index.bono_levels
+        classes = [classify(l) for l in levels]
+        leaf_depth = len(index.octree_density) - 1
+        n_leaves = 8 ** leaf_depth
+        bits = np.left_shift(np.uint64(1), np.arange(n_leaves, dtype=np.uint64))
         full = np.uint64(bits.sum(dtype=np.uint64))
-        mask = np.full(index.brick_of.size, full if bg_class != TRANSPARENT else 0, np.uint64)
-        mask[index.brick_subcube] = brick_masks
+        mask = np.where(classes[-1].reshape(-1) != TRANSPARENT, full, np.uint64(0)).astype(np.uint64)
+        for start in range(0, index.n_bricks, _BRICKS_PER_CHUNK):
+            leaves = index.octree_nodes(leaf_depth, start, start + _BRICKS_PER_CHUNK)   # (n, L, 4)
+            visible = (classify(leaves) != TRANSPARENT).astype(np.uint64)
+            mask[index.brick_subcube[start:start + _BRICKS_PER_CHUNK]] = (visible * bits).sum(axis=1, dtype=np.uint64)
         self.subcube_mask = mask                                 # linear subcube id -> leaf bits
 
         # BONO classes, made effective bottom-up: a node none of whose children can show anything
         # is transparent even when its min/max box is not (the paper's false semi-transparent nodes).
-        levels = index.bono_levels
-        classes = [classify(l) for l in levels]
         sub = classes[-1]
         sub[(mask == 0).reshape(sub.shape)] = TRANSPARENT
         for l in range(len(levels) - 2, -1, -1):
@@ -89,5 +88,9 @@ def block_weight(lo, hi):
     task of a frame with large diffuse nodes outweigh all the others several times over)."""
     return np.maximum(np.rint((hi - lo).sum(axis=1) / 3.0), 1).astype(np.int64)
 
+
+# Leaves are classified this many bricks at a time: the float32 copy of a 7.5 GB volume's octree
+# leaves would take gigabytes at once.
+_BRICKS_PER_CHUNK = 1 << 16
 
 _OCTANTS = np.array([[z, y, x] for z in (0, 1) for y in (0, 1) for x in (0, 1)], np.int64)

@@ -87,6 +87,9 @@ class Runtime:
         self.ctx = cl.Context([device])
         self.queue = cl.CommandQueue(self.ctx)
         self.compute_units = device.max_compute_units
+        # A CPU device reads host memory in place through USE_HOST_PTR (measured on PoCL: no second
+        # copy of a 1 GiB buffer); elsewhere (Oclgrind, GPUs) read-only data is copied as usual.
+        self.zero_copy = bool(device.type & cl.device_type.CPU) and "Portable Computing Language" in device.platform.name
         self._programs = {}
 
     def describe(self):
@@ -123,12 +126,15 @@ class Runtime:
         return kern
 
     def to_device(self, array, writable=False):
-        """A device copy of array; read-only for kernels unless writable."""
+        """array on the device; read-only for kernels unless writable. On a zero-copy device a
+        read-only buffer uses the host array's memory (the buffer keeps the array alive), so a
+        volume's bricks are not held twice; anything else is a copy."""
         a = np.ascontiguousarray(array)
         if a.nbytes == 0:
             a = np.zeros(1, a.dtype)  # OpenCL refuses zero-sized buffers
-        access = mf.READ_WRITE if writable else mf.READ_ONLY
-        return cl.Buffer(self.ctx, access | mf.COPY_HOST_PTR, hostbuf=a)
+        if writable:
+            return cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=a)
+        return cl.Buffer(self.ctx, mf.READ_ONLY | (mf.USE_HOST_PTR if self.zero_copy else mf.COPY_HOST_PTR), hostbuf=a)
 
     def empty(self, nbytes):
         return cl.Buffer(self.ctx, mf.READ_WRITE, size=max(int(nbytes), 1))

@@ -27,7 +27,7 @@ FRAME_DTYPE = np.dtype([
     ("density_scale", np.float32),   # bins per density unit
     ("gradient_lo", np.float32),
     ("gradient_scale", np.float32),
-    ("background", np.float32),
+    ("gradient_unit", np.float32),   # world gradient magnitude per brick gradient step
     ("width", np.int32),
     ("height", np.int32),
     ("tiles_x", np.int32),           # 2x2 list tiles per row

@@ -1,6 +1,10 @@
 """Preprocessing (Wang & JaJa section 3.1): bricked subcubes, per-vertex gradient magnitude,
 a min/max (density, gradient) octree inside each subcube, a BONO tree over the subcube grid,
-and the 2-D histogram. Background subcubes get no brick and no octree.
+and the 2-D histogram. Constant subcubes (the paper's background subcubes, of any value) get no
+brick and no octree.
+
+The volume is read in slabs of subcube layers (with the one-row halo its central differences need),
+so a memory-mapped volume larger than memory is preprocessed in about the memory of what is kept.
 
 Subcube s along an axis covers cells [s*B, min((s+1)*B, n-1)); its brick holds the (B+1)^3 vertices
 of those cells (the shared faces are duplicated), so a sample never needs a neighbouring brick and
@@ -19,8 +23,10 @@ import numpy as np
 
 from .atomic import atomic_write
 from .errors import RenderOptionError
+from .slabs import read_rows, slabs
 
-INDEX_FORMAT = 4          # bump when the layout of a cached index changes
+INDEX_FORMAT = 5          # bump when the layout of a cached index changes
+GRADIENT_STEPS = 65535    # gradient magnitudes are kept as uint16 multiples of the index's gradient_unit
 HIST_BINS = (256, 256)    # (density, gradient) bins of the 2-D histogram
 MINMAX = 4                # dmin, dmax, gmin, gmax per node
 
@@ -51,15 +57,6 @@ def _pair_reduce(a, op, fill):
     return op.reduce(op.reduce(op.reduce(a.reshape(z // 2, 2, y // 2, 2, x // 2, 2), axis=5), axis=3), axis=1)
 
 
-def _float16_outward(lo, hi):
-    """(..., 2) float16 bounds with lo rounded down and hi rounded up (never tighter than the input)."""
-    with np.errstate(over="ignore", invalid="ignore"):   # beyond 65504 becomes inf: still outward
-        lo16, hi16 = lo.astype(np.float16), hi.astype(np.float16)
-        lo16 = np.where(lo16.astype(np.float32) > lo, np.nextafter(lo16, np.float16(-np.inf)), lo16)
-        hi16 = np.where(hi16.astype(np.float32) < hi, np.nextafter(hi16, np.float16(np.inf)), hi16)
-    return np.stack([lo16, hi16], axis=-1).astype(np.float16)
-
-
 def _minmax_levels(leaf_mm, levels):
     """Starting at leaf min/max (.., 4) go up `levels` pair-reductions; returns list finest first."""
     out = [leaf_mm]
@@ -82,14 +79,18 @@ class VolumeIndex:
     bono_levels[l]: (Gz_l, Gy_l, Gx_l, 4) float32 min/max per node at depth l (0 = root, depth = subcube level);
     nodes are the power-of-two aligned cells of a virtual full octree clipped to the subcube grid,
     so the tree only branches where the grid needs it (BONO) and needs no child pointers.
-    brick_of: (Gz, Gy, Gx) int32 brick id per subcube, -1 for background subcubes.
+    Gradient magnitudes are quantised once, to uint16 steps of gradient_unit (at most half a step,
+    about 1e-5 of the largest possible gradient, from the exact value); everything in the index and
+    every sample the kernel takes uses the quantised field, so classification and sampling agree.
+    brick_of: (Gz, Gy, Gx) int32 brick id per subcube, -1 for constant subcubes (every vertex of
+    one density, zero gradient), whose density the BONO leaf holds.
     brick_subcube: (nb,) int32 linear subcube id of each brick.
-    brick_density / brick_gradient: (nb, B+1, B+1, B+1) vertex data of each non-background subcube.
+    brick_density: (nb, B+1, B+1, B+1) vertex densities in the data's type; brick_gradient: the same
+    in uint16 gradient steps.
     octree_density[j]: (nb, 8**j, 2) density min/max of the subcube octree nodes at depth j (j=0 root ...
-    leaves of 2^3 cells) in the data's own type (exact); octree_gradient[j]: (nb, 8**j, 2) gradient
-    min/max as float16 rounded outward (min down, max up), so a classification from them is never less
-    cautious than one from the exact values. Node order z-major within the subcube: ((lz*h + ly)*h + lx)
-    with h = 2**j. `octree[j]` gives both as float32 (nb, 8**j, 4).
+    leaves of 2^3 cells) in the data's own type; octree_gradient[j]: (nb, 8**j, 2) gradient min/max in
+    uint16 steps. Node order z-major within the subcube: ((lz*h + ly)*h + lx) with h = 2**j.
+    `octree[j]` gives both as float32 (nb, 8**j, 4), gradients in world units.
     """
 
     def __init__(self, **arrays):
@@ -114,8 +115,13 @@ class VolumeIndex:
 
     @property
     def octree(self):
-        return [np.concatenate([d.astype(np.float32), g.astype(np.float32)], axis=-1)
-                for d, g in zip(self.octree_density, self.octree_gradient)]
+        return [self.octree_nodes(j) for j in range(len(self.octree_density))]
+
+    def octree_nodes(self, depth, start=0, stop=None):
+        """(n, 8**depth, 4) float32 min/max of bricks start..stop at one octree depth, gradient in world units."""
+        d = self.octree_density[depth][start:stop].astype(np.float32)
+        g = self.octree_gradient[depth][start:stop].astype(np.float32) * np.float32(self.gradient_unit)
+        return np.concatenate([d, g], axis=-1)
 
     @property
     def histogram_edges(self):
@@ -160,7 +166,7 @@ class VolumeIndex:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         atomic_write(path, lambda f: np.savez(f, **arrays))
 
-    _META = ("subcube", "shape", "spacing", "background", "dtype", "data_nbytes", "gradient_max",
+    _META = ("subcube", "shape", "spacing", "background", "dtype", "data_nbytes", "gradient_max", "gradient_unit",
              "value_range", "hist_density_range", "hist_gradient_range", "preprocess_seconds")
 
     @classmethod
@@ -187,13 +193,14 @@ class VolumeIndex:
             side = idx.subcube + 1
             consistent = (idx.brick_density.shape == (nbricks, side, side, side)
                           and idx.brick_gradient.shape == idx.brick_density.shape
+                          and idx.brick_gradient.dtype == np.uint16
                           and idx.brick_density.dtype == idx.dtype
                           and idx.brick_of.shape == tuple(-(-(n - 1) // idx.subcube) for n in idx.shape)
                           and idx.brick_of.max(initial=-1) < nbricks
                           and len(idx.octree_density) == int(np.log2(idx.subcube)) and len(idx.bono_levels) >= 1
                           and len(idx.octree_gradient) == len(idx.octree_density)
                           and all(d.shape == (nbricks, 8 ** j, 2) and d.dtype == idx.dtype
-                                  and g.shape == d.shape and g.dtype == np.float16
+                                  and g.shape == d.shape and g.dtype == np.uint16
                                   for j, (d, g) in enumerate(zip(idx.octree_density, idx.octree_gradient)))
                           and idx.bono_levels[-1].shape[:3] == idx.brick_of.shape
                           and idx.bono_levels[0].shape[:3] == (1, 1, 1))
@@ -203,9 +210,11 @@ class VolumeIndex:
         return idx if consistent else None
 
 
-def cache_key(volume, subcube):
+def cache_key(volume, subcube, progress=None):
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(volume.data).view(np.uint8).reshape(-1))
+    parts = slabs(volume.data)
+    for _, slab in (progress(parts, "hashing") if progress else parts):
+        h.update(np.ascontiguousarray(slab).view(np.uint8).reshape(-1))
     return json.dumps({"format": INDEX_FORMAT, "sha256": h.hexdigest(), "shape": list(volume.shape),
                        "dtype": str(volume.dtype), "spacing": list(volume.spacing),
                        "background": volume.background, "subcube": subcube}, sort_keys=True)
@@ -221,20 +230,23 @@ def default_cache_dir():
 DEFAULT_SUBCUBE = 8
 
 
-def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None):
-    """The index for volume, from the on-disk cache when a valid one exists."""
+def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, progress=None):
+    """The index for volume, from the on-disk cache when a valid one exists.
+
+    progress: None or a callable (iterable, description) -> iterable that reports on long loops
+    (the CLI passes a tqdm bar)."""
     if subcube not in (4, 8):
         raise RenderOptionError(f"subcube size must be 4 or 8 cells (a power of two), got {subcube!r}")
     if not cache:
-        return _build(volume, subcube)
-    key = cache_key(volume, subcube)
+        return _build(volume, subcube, progress)
+    key = cache_key(volume, subcube, progress)
     digest = hashlib.sha256(key.encode()).hexdigest()[:24]
     path = Path(cache_dir or default_cache_dir()) / f"index-{digest}.npz"
     idx = VolumeIndex.load(path, key) if path.exists() else None
     if idx is not None:
         idx.from_cache = True
         return idx
-    idx = _build(volume, subcube)
+    idx = _build(volume, subcube, progress)
     try:
         idx.save(path, key)
     except OSError:
@@ -242,61 +254,181 @@ def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None):
     return idx
 
 
-def _build(volume, B):
+# Temporaries of one slab of subcube layers, in bytes per vertex: the float32 gradient and its
+# parts, the padded density and quantised gradient, the leaf min/max filters.
+_SLAB_BYTES_PER_VERTEX = 40
+SLAB_BUDGET = 512 << 20     # bytes of temporaries per slab (at least one subcube layer)
+
+
+def _gradient_unit(volume):
+    """World gradient magnitude per uint16 step: a central or one-sided difference along an axis is
+    at most (max - min) / spacing, so this bound is never exceeded and needs no pass over the data."""
+    lo, hi = volume.value_range
+    bound = (hi - lo) * float(np.sqrt(sum(1.0 / s ** 2 for s in volume.spacing)))
+    return np.float32(bound / GRADIENT_STEPS) if bound > 0 else np.float32(1.0)
+
+
+def _density_bins(values, edges, lut=None, lo=0):
+    """np.histogram's bin of each value over `edges` (right edge closed), by look-up table for
+    integer data or by one multiply and an exact correction against the edges for floats."""
+    n = len(edges) - 1
+    if lut is not None:
+        return lut[values.astype(np.int32) - lo]
+    v = values.astype(np.float64)
+    i = np.clip(np.floor((v - edges[0]) * (n / (edges[-1] - edges[0]))).astype(np.int64), 0, n - 1)
+    i -= v < edges[i]
+    i += (v >= edges[np.minimum(i + 1, n)]) & (i < n - 1)
+    return np.clip(i, 0, n - 1)
+
+
+def _histogram_bins(edges, values):
+    i = np.searchsorted(edges, values, side="right") - 1
+    return np.clip(i, 0, len(edges) - 2)
+
+
+class _Slab:
+    """The index parts of subcube layers [s0, s1), computed from vertex rows s0*B .. s1*B."""
+
+    def __init__(self, volume, B, grid, s0, s1, unit, dens_edges, dens_lut):
+        data = volume.data
+        nz = data.shape[0]
+        v0, v1 = s0 * B, min(s1 * B + 1, nz)
+        h0, h1 = max(v0 - 1, 0), min(v1 + 1, nz)            # halo rows for the central differences
+        rows = read_rows(data, h0, h1)
+        grad = gradient_magnitude(rows, volume.spacing)[v0 - h0:v1 - h0]
+        rows = rows[v0 - h0:v1 - h0]
+        q = np.rint(grad / unit)
+        del grad
+        q = np.minimum(q, GRADIENT_STEPS, out=q).astype(np.uint16)
+
+        # 2-D histogram of the vertices this slab owns (the shared row s1*B belongs to the next slab),
+        # as counts per (density bin, gradient step), a few rows at a time to bound the temporaries.
+        own = rows.shape[0] if v1 == nz else s1 * B - v0
+        steps = int(q[:own].max(initial=0)) + 1
+        self.fine_hist = np.zeros((HIST_BINS[0], steps), np.int64)
+        chunk = max(1, (4 << 20) // max(rows[0].size, 1))
+        lut_lo = int(volume.value_range[0]) if dens_lut is not None else 0
+        for r0 in range(0, own, chunk):
+            r1 = min(r0 + chunk, own)
+            dbin = _density_bins(rows[r0:r1], dens_edges, dens_lut, lut_lo)
+            key = dbin.reshape(-1) * steps + q[r0:r1].reshape(-1)
+            self.fine_hist += np.bincount(key, minlength=HIST_BINS[0] * steps).reshape(HIST_BINS[0], steps)
+
+        # Vertex arrays padded by edge replication to layers*B + 1 rows and grid*B + 1 per axis:
+        # replicas repeat vertices of the same brick, so min/max and interpolation are unchanged.
+        layers = s1 - s0
+        pad = [(0, layers * B + 1 - rows.shape[0]), (0, grid[1] * B + 1 - rows.shape[1]),
+               (0, grid[2] * B + 1 - rows.shape[2])]
+        dens_p = np.pad(rows, pad, mode="edge")
+        grad_p = np.pad(q, pad, mode="edge")
+        del rows, q
+
+        # Leaf nodes: 2x2x2 cells = 3x3x3 vertices at stride 2 (separable min/max filters).
+        leaf = []
+        for arr, op in ((dens_p, np.minimum), (dens_p, np.maximum), (grad_p, np.minimum), (grad_p, np.maximum)):
+            r = arr
+            for axis in (0, 1, 2):
+                r = _window3_stride2(r, axis, op)
+            leaf.append(r.astype(np.float32))
+        leaf_mm = np.stack(leaf, axis=-1)                             # (layers*B/2, Gy*B/2, Gx*B/2, 4)
+        del leaf
+        sub_levels = _minmax_levels(leaf_mm, int(np.log2(B)) - 1)      # finest first, last = subcubes
+        self.sub_mm = sub_levels[-1]                                   # gradient still in uint16 steps
+
+        # A constant subcube (every vertex the same density, zero gradient) needs no brick: its samples
+        # are its density, which the BONO leaf holds.
+        uniform = (self.sub_mm[..., 0] == self.sub_mm[..., 1]) & (self.sub_mm[..., 3] == 0)
+        local = np.flatnonzero(~uniform.reshape(-1))
+        self.brick_subcube = (local + s0 * grid[1] * grid[2]).astype(np.int32)
+        zyx = np.unravel_index(local, (layers, grid[1], grid[2]))
+        win = (B + 1,) * 3
+        self.brick_density = np.ascontiguousarray(
+            np.lib.stride_tricks.sliding_window_view(dens_p, win)[::B, ::B, ::B][zyx])
+        self.brick_gradient = np.ascontiguousarray(
+            np.lib.stride_tricks.sliding_window_view(grad_p, win)[::B, ::B, ::B][zyx])
+        del dens_p, grad_p
+
+        # Subcube octrees: node min/max per brick at each depth, z-major order inside the subcube.
+        self.octree_density, self.octree_gradient = [], []
+        for depth, lvl in enumerate(reversed(sub_levels)):
+            h = 1 << depth
+            g = lvl.reshape(layers, h, grid[1], h, grid[2], h, MINMAX).transpose(0, 2, 4, 1, 3, 5, 6)
+            nodes = g.reshape(-1, h ** 3, MINMAX)[local]
+            self.octree_density.append(nodes[..., :2].astype(data.dtype))
+            self.octree_gradient.append(nodes[..., 2:].astype(np.uint16))
+
+
+def _concatenate(parts, attr):
+    """One array from the slabs' pieces, each piece freed once copied, so the peak is the result
+    plus one piece rather than twice the result (np.empty touches no pages until written)."""
+    first = getattr(parts[0], attr)
+    n = sum(getattr(p, attr).shape[0] for p in parts)
+    out = np.empty((n,) + first.shape[1:], first.dtype)
+    pos = 0
+    for p in parts:
+        piece = getattr(p, attr)
+        out[pos:pos + piece.shape[0]] = piece
+        pos += piece.shape[0]
+        setattr(p, attr, None)
+    return out
+
+
+def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     t_start = time.perf_counter()
     data = volume.data
     nz, ny, nx = data.shape
     grid = tuple(-(-(n - 1) // B) for n in data.shape)              # subcubes per axis (z, y, x)
-    grad = gradient_magnitude(data, volume.spacing)
+    unit = _gradient_unit(volume)
 
-    # Vertex arrays padded by edge replication to grid*B + 1 per axis: replicas repeat vertices of the
-    # same brick, so min/max and interpolation inside the real volume are unchanged.
-    pad = [(0, g * B + 1 - n) for g, n in zip(grid, data.shape)]
-    dens_p = np.pad(data, pad, mode="edge")
-    grad_p = np.pad(grad, pad, mode="edge")
-    del grad
+    vmin, vmax = volume.value_range
+    if vmax <= vmin:
+        vmin, vmax = vmin - 0.5, vmax + 0.5
+    dens_edges = np.linspace(vmin, vmax, HIST_BINS[0] + 1)
+    dens_lut = None
+    if data.dtype.kind in "ui":
+        lo, hi = volume.value_range
+        dens_lut = _histogram_bins(dens_edges, np.arange(int(lo), int(hi) + 1, dtype=np.float64))
 
-    # Leaf nodes: 2x2x2 cells = 3x3x3 vertices at stride 2 (separable min/max filters).
-    d32 = dens_p.astype(np.float32, copy=False)
-    leaf = []
-    for arr, op in ((d32, np.minimum), (d32, np.maximum), (grad_p, np.minimum), (grad_p, np.maximum)):
-        r = arr
-        for axis in (0, 1, 2):
-            r = _window3_stride2(r, axis, op)
-        leaf.append(r)
-    leaf_mm = np.stack(leaf, axis=-1)                                  # (Gz*B/2, Gy*B/2, Gx*B/2, 4)
-    del leaf, d32
-    levels_in_subcube = int(np.log2(B)) - 1                             # 4 -> 1, 8 -> 2
-    sub_levels = _minmax_levels(leaf_mm, levels_in_subcube)             # finest first, last = subcubes
-    sub_mm = sub_levels[-1]
+    per_layer = B * (ny + B) * (nx + B) * _SLAB_BYTES_PER_VERTEX
+    step = max(1, int(slab_budget // per_layer))
+    starts = range(0, grid[0], step)
+    fine_hist = np.zeros((HIST_BINS[0], GRADIENT_STEPS + 1), np.int64)
+    parts = []
+    for s0 in (progress(starts, "preprocessing") if progress else starts):
+        part = _Slab(volume, B, grid, s0, min(s0 + step, grid[0]), unit, dens_edges, dens_lut)
+        fine_hist[:, :part.fine_hist.shape[1]] += part.fine_hist
+        part.fine_hist = None
+        parts.append(part)
 
-    bg = volume.background
-    is_background = (sub_mm[..., 0] == bg) & (sub_mm[..., 1] == bg) & (sub_mm[..., 3] == 0)
-    brick_subcube = np.flatnonzero(~is_background.reshape(-1)).astype(np.int32)
+    brick_subcube = _concatenate(parts, "brick_subcube")
+    brick_density = _concatenate(parts, "brick_density")
+    brick_gradient = _concatenate(parts, "brick_gradient")
+    levels = len(parts[0].octree_density)
+    octree_density, octree_gradient = [], []
+    for j in range(levels):
+        for p in parts:
+            p.od, p.og = p.octree_density[j], p.octree_gradient[j]
+        octree_density.append(_concatenate(parts, "od"))
+        octree_gradient.append(_concatenate(parts, "og"))
+    sub_mm = np.concatenate([p.sub_mm for p in parts], axis=0)
+    del parts
     brick_of = np.full(grid, -1, np.int32)
     brick_of.reshape(-1)[brick_subcube] = np.arange(brick_subcube.size, dtype=np.int32)
 
-    # Bricks with their shared faces: a strided window view, copied only for non-background subcubes.
-    zyx = np.unravel_index(brick_subcube, grid)
-    win = (B + 1,) * 3
-    dens_w = np.lib.stride_tricks.sliding_window_view(dens_p, win)[::B, ::B, ::B]
-    grad_w = np.lib.stride_tricks.sliding_window_view(grad_p, win)[::B, ::B, ::B]
-    brick_density = np.ascontiguousarray(dens_w[zyx])
-    brick_gradient = np.ascontiguousarray(grad_w[zyx], dtype=np.float32)
-    del dens_w, grad_w
+    # The 2-D histogram over all vertices: the fine (density bin, gradient step) counts, each step
+    # put in the bin np.histogram2d would give its magnitude.
+    used = np.flatnonzero(fine_hist.any(axis=0))
+    gmax = float(np.float32(used[-1]) * unit) if used.size else 0.0
+    ghi = gmax if gmax > 0 else 1.0
+    magnitudes = np.arange(GRADIENT_STEPS + 1, dtype=np.float32) * unit
+    gbin = _histogram_bins(np.linspace(0.0, ghi, HIST_BINS[1] + 1), magnitudes.astype(np.float64))
+    hist = np.zeros(HIST_BINS, np.int64)
+    np.add.at(hist.T, gbin[used], fine_hist[:, used].T)
 
-    # Subcube octrees: node min/max per brick at each depth, z-major order inside the subcube.
-    octree_density, octree_gradient = [], []
-    for depth, lvl in enumerate(reversed(sub_levels)):
-        h = 1 << depth
-        g = lvl.reshape(grid[0], h, grid[1], h, grid[2], h, MINMAX).transpose(0, 2, 4, 1, 3, 5, 6)
-        nodes = g.reshape(-1, h ** 3, MINMAX)[brick_subcube]
-        octree_density.append(np.ascontiguousarray(nodes[..., :2]).astype(data.dtype))
-        octree_gradient.append(_float16_outward(nodes[..., 2], nodes[..., 3]))
-
-    # BONO tree over the subcube grid; background subcubes enter as their implicit (bg, bg, 0, 0).
+    # BONO tree over the subcube grid, in world gradient units.
+    sub_mm[..., 2:] *= unit
     depth = int(np.ceil(np.log2(max(grid)))) if max(grid) > 1 else 0
-    bono = _minmax_levels(sub_mm.astype(np.float32), 0)
+    bono = [sub_mm]
     cur = sub_mm
     for _ in range(depth):
         cur = _minmax_levels(cur, 1)[-1]
@@ -304,22 +436,14 @@ def _build(volume, B):
     bono_levels = [np.ascontiguousarray(l, dtype=np.float32) for l in reversed(bono)]
     assert bono_levels[0].shape[:3] == (1, 1, 1)
 
-    # 2-D histogram over all vertices (density x gradient magnitude).
-    vmin, vmax = volume.value_range
-    if vmax <= vmin:
-        vmin, vmax = vmin - 0.5, vmax + 0.5
-    gmax = float(sub_mm[..., 3].max())
-    ghi = gmax if gmax > 0 else 1.0
-    real = (slice(0, nz), slice(0, ny), slice(0, nx))
-    hist, _, _ = np.histogram2d(dens_p[real].reshape(-1).astype(np.float32), grad_p[real].reshape(-1),
-                                bins=HIST_BINS, range=[[vmin, vmax], [0.0, ghi]])
     seconds = time.perf_counter() - t_start
     return VolumeIndex(
-        subcube=B, shape=tuple(data.shape), spacing=tuple(volume.spacing), background=float(bg),
+        subcube=B, shape=tuple(data.shape), spacing=tuple(volume.spacing), background=float(volume.background),
         dtype=np.dtype(data.dtype), data_nbytes=int(data.nbytes), gradient_max=gmax,
+        gradient_unit=float(unit),
         value_range=tuple(volume.value_range), hist_density_range=(float(vmin), float(vmax)),
         hist_gradient_range=(0.0, float(ghi)), preprocess_seconds=seconds,
         brick_of=brick_of, brick_subcube=brick_subcube, brick_density=brick_density,
         brick_gradient=brick_gradient, octree_density=octree_density, octree_gradient=octree_gradient,
         bono_levels=bono_levels,
-        histogram=hist.astype(np.int64), from_cache=False)
+        histogram=hist, from_cache=False)

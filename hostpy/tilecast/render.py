@@ -118,7 +118,7 @@ class Renderer:
     def _kernel(self):
         """The Phase II kernel built for this volume and the current blend/shading/jitter options."""
         defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
-                   "DENSITY_T": _C_TYPES[str(self.index.dtype)], "FINE": FINE,
+                   "DENSITY_T": _C_TYPES[str(self.index.dtype)], "GRAD_T": "ushort", "FINE": FINE,
                    "BLEND": BLEND_MODES[self.blend], "SHADING": int(self.shading is not None),
                    "JITTER": int(self.jitter is not None), "PREINT": int(self.preintegrated)}
         return self.rt.kernel("render.cl", "render", defines)
@@ -199,7 +199,7 @@ class Renderer:
         nd, ng = tf.shape
         fp["density_lo"], fp["density_scale"] = dlo, _scale_rounded_up(nd / (dhi - dlo))
         fp["gradient_lo"], fp["gradient_scale"] = glo, _scale_rounded_up(ng / (ghi - glo))
-        fp["background"] = idx.background
+        fp["gradient_unit"] = idx.gradient_unit
         fp["width"], fp["height"] = camera.width, camera.height
         fp["tiles_x"] = lists.tiles_x
         fp["fine_x"], fp["n_fine"] = fine_x, fine_x * fine_y
