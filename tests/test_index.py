@@ -42,10 +42,10 @@ def make_data(kind="uint8", seed=7):
         return d, 0
     d[:11, :13, :10] = bg                # >= one whole subcube + 1 vertex margin: background subcubes
     d[14:19, 0:9, 12:17] = bg            # background reaching the volume border
-    d[9:18, 15:23, 0:6] = 77             # constant, not background
     d[3:4, 17:22, 8:15] = bg             # a slab: all-bg windows with non-zero gradient
     flat = rng.choice(d.size, 40, replace=False)
     d.reshape(-1)[flat] = bg
+    d[9:18, 15:23, 0:6] = 77             # constant, not background: no brick either
     return d, bg
 
 
