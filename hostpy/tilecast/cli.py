@@ -37,6 +37,11 @@ def _load(args):
     return load(args.volume, background=args.background)
 
 
+def _progress(args):
+    from .progress import progress_bar
+    return progress_bar(quiet=args.quiet)
+
+
 def _tf_for(args, index):
     """--tf FILE, else the automatic TF of --auto-tf (default: boundary emphasis)."""
     from .transfer import TransferFunction, auto_transfer_function
@@ -84,7 +89,7 @@ def cmd_render(args):
     cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
                             fov=args.fov)
     renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
-                        device=args.device, cache=not args.no_cache, blend=args.blend,
+                        device=args.device, cache=not args.no_cache, blend=args.blend, progress=_progress(args),
                         shading=_shading_arg(args.shading), jitter=args.jitter, preintegrated=args.preintegrated)
     if tf is None:
         if args.blend != "composite" and not args.auto_tf:
@@ -107,7 +112,7 @@ def cmd_render(args):
 def cmd_info(args):
     from .preprocess import build_index
     vol = _load(args)
-    idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache)
+    idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache, progress=_progress(args))
     sizes = idx.sizes()
     info = {
         "file": str(args.volume), "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
@@ -148,7 +153,7 @@ def cmd_histogram(args):
         from .transfer import TransferFunction
         TransferFunction.from_json(args.tf)
     vol = _load(args)
-    idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache)
+    idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache, progress=_progress(args))
     tf = None if args.no_tf else _tf_for(args, idx)
     fig = histogram_figure(idx, tf, title=f"{vol.name}: vertices per bin (log)")
     import matplotlib.pyplot as plt
@@ -165,9 +170,11 @@ def build_parser():
     def volume_args(sp):
         sp.add_argument("volume", help=".json sidecar (+ .raw/.raw.gz), .raw/.raw.gz, .npy, .nrrd or .nhdr")
         sp.add_argument("--background", type=float, default=None,
-                        help="value of background subcubes left out of the index (default: the minimum)")
+                        help="value of empty space, left out of the automatic TF's statistics (default: the minimum)")
         sp.add_argument("--subcube", type=int, default=8, help="subcube size in cells, 4 or 8 (default 8)")
         sp.add_argument("--no-cache", action="store_true", help="do not read or write the index cache")
+        sp.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bars (they are drawn only when stderr is a terminal)")
 
     r = sub.add_parser("render", help="render an image")
     volume_args(r)

@@ -33,11 +33,17 @@ _NRRD_TYPES = {
 }
 
 
-def load(path, background=None, mmap=False) -> Volume:
+# Uncompressed volumes at least this large are memory-mapped unless told otherwise: preprocessing
+# reads them a slab at a time and releases the pages, so they never need to fit in memory.
+MMAP_THRESHOLD = 256 << 20
+
+
+def load(path, background=None, mmap=None) -> Volume:
     """Load a volume, choosing the reader by file suffix.
 
-    mmap=True maps uncompressed voxel data read-only instead of reading it (gzip data cannot be mapped
-    and is always read; big-endian data is copied when Volume converts it to native order).
+    mmap=True maps uncompressed voxel data read-only instead of reading it, False reads it, None
+    (the default) maps data of MMAP_THRESHOLD bytes or more. Gzip data cannot be mapped and is always
+    read; big-endian data is copied when Volume converts it to native order.
     """
     path = Path(path)
     lower = path.name.lower()
@@ -64,7 +70,7 @@ def load(path, background=None, mmap=False) -> Volume:
 
 
 def load_raw(path, shape_zyx, dtype, spacing=(1.0, 1.0, 1.0), byte_order="little", background=None,
-             mmap=False, name=None) -> Volume:
+             mmap=None, name=None) -> Volume:
     """Load header-less C-order voxels (x fastest); gzip-compressed if the name ends in .gz."""
     path = Path(path)
     where = f"{path} (load_raw)"
@@ -144,6 +150,8 @@ def _load_npy(path, mmap):
         hint = " (it looks like an .npz archive)" if head.startswith(b"PK") else ""
         raise VolumeFileError(f"{path}: not a .npy file: it does not start with the .npy magic \\x93NUMPY{hint}")
     try:
+        if mmap is None:
+            mmap = path.stat().st_size >= MMAP_THRESHOLD
         data = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
     except Exception as e:  # a damaged header makes numpy raise SyntaxError, TokenError, TypeError, ...
         raise VolumeFileError(f"{path}: not a readable .npy array ({type(e).__name__}: {e})") from None
@@ -178,6 +186,8 @@ def _read_voxels(paths, shape, dtype, gzipped, mmap=False, offset=0, skip=0, nam
             have = sum(size - s for size, s in zip(sizes, starts))
             if have != need:
                 raise _size_error(label, "holds", have, need, shape, dtype, _peek(paths[0], starts[0]))
+        if mmap is None:
+            mmap = need >= MMAP_THRESHOLD
         if mmap and len(paths) == 1:
             try:
                 return np.memmap(paths[0], dtype=dtype, mode="r", offset=starts[0], shape=shape)

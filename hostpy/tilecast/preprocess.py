@@ -23,7 +23,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .errors import RenderOptionError
-from .slabs import read_rows, slabs
+from .slabs import read_rows, rows_per_slab, slabs
 
 INDEX_FORMAT = 5          # bump when the layout of a cached index changes
 GRADIENT_STEPS = 65535    # gradient magnitudes are kept as uint16 multiples of the index's gradient_unit
@@ -213,7 +213,8 @@ class VolumeIndex:
 def cache_key(volume, subcube, progress=None):
     h = hashlib.sha256()
     parts = slabs(volume.data)
-    for _, slab in (progress(parts, "hashing") if progress else parts):
+    total = -(-volume.shape[0] // rows_per_slab(volume.data))
+    for _, slab in (progress(parts, "hashing", total) if progress else parts):
         h.update(np.ascontiguousarray(slab).view(np.uint8).reshape(-1))
     return json.dumps({"format": INDEX_FORMAT, "sha256": h.hexdigest(), "shape": list(volume.shape),
                        "dtype": str(volume.dtype), "spacing": list(volume.spacing),
@@ -233,8 +234,8 @@ DEFAULT_SUBCUBE = 8
 def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, progress=None):
     """The index for volume, from the on-disk cache when a valid one exists.
 
-    progress: None or a callable (iterable, description) -> iterable that reports on long loops
-    (the CLI passes a tqdm bar)."""
+    progress: None or a callable (iterable, description, total) -> iterable that reports on long
+    loops (the CLI passes progress.progress_bar())."""
     if subcube not in (4, 8):
         raise RenderOptionError(f"subcube size must be 4 or 8 cells (a power of two), got {subcube!r}")
     if not cache:
@@ -394,7 +395,7 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     starts = range(0, grid[0], step)
     fine_hist = np.zeros((HIST_BINS[0], GRADIENT_STEPS + 1), np.int64)
     parts = []
-    for s0 in (progress(starts, "preprocessing") if progress else starts):
+    for s0 in (progress(starts, "preprocessing", len(starts)) if progress else starts):
         part = _Slab(volume, B, grid, s0, min(s0 + step, grid[0]), unit, dens_edges, dens_lut)
         fine_hist[:, :part.fine_hist.shape[1]] += part.fine_hist
         part.fine_hist = None

@@ -75,10 +75,12 @@ class Renderer:
     shading: None, True or a dict of DEFAULT_SHADING keys (Blinn-Phong headlight, composite only);
     jitter: None or an integer seed: ray starts offset per pixel by a hash in [0, 1) samples;
     preintegrated: composite pre-integrated segments between samples (preintegration.py) instead
-    of classifying each sample; empty-space skipping then classifies blocks by density alone."""
+    of classifying each sample; empty-space skipping then classifies blocks by density alone;
+    progress: passed to build_index (a progress-bar wrapper for long preprocessing loops)."""
 
     def __init__(self, volume, k=70, subcube=DEFAULT_SUBCUBE, step=0.5, ert=0.99, epsilon=0.0, device=None,
-                 cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False):
+                 cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False,
+                 progress=None):
         self.k = _check_int("k", k, 0)
         self.step = _check_positive("step", step)
         self.ert = float(ert)
@@ -101,7 +103,7 @@ class Renderer:
         if self.preintegrated and (blend != "composite" or self.shading is not None):
             raise RenderOptionError("preintegrated applies to blend 'composite' without shading")
         self.volume = volume
-        self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir)
+        self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir, progress=progress)
         self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
         idx = self.index
         check_index(idx)
