@@ -17,6 +17,7 @@ import json
 import os
 import time
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -32,11 +33,19 @@ MINMAX = 4                # dmin, dmax, gmin, gmax per node
 
 
 def gradient_magnitude(data, spacing):
-    """Per-vertex |grad| by central differences (one-sided at the border), data units per world unit."""
-    gz, gy, gx = np.gradient(data.astype(np.float32, copy=False), *[np.float32(s) for s in spacing])
-    out = gx * gx
-    out += gy * gy
-    out += gz * gz
+    """Per-vertex |grad| by central differences (one-sided at the border), data units per world unit.
+    One axis at a time (x, y, then z, the order of the sum), so a slab needs three float32 copies
+    of itself at most, not five."""
+    f = data.astype(np.float32, copy=False)
+    out = None
+    for axis in (2, 1, 0):
+        part = np.gradient(f, np.float32(spacing[axis]), axis=axis)
+        part *= part
+        if out is None:
+            out = part
+        else:
+            out += part
+            del part
     np.sqrt(out, out=out)
     return out
 
@@ -258,7 +267,8 @@ def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, pro
 # Temporaries of one slab of subcube layers, in bytes per vertex: the float32 gradient and its
 # parts, the padded density and quantised gradient, the leaf min/max filters.
 _SLAB_BYTES_PER_VERTEX = 40
-SLAB_BUDGET = 512 << 20     # bytes of temporaries per slab (at least one subcube layer)
+SLAB_BUDGET = 256 << 20     # bytes of temporaries per slab (at least one subcube layer)
+PREPROCESS_THREADS = os.cpu_count() or 1
 
 
 def _gradient_unit(volume):
@@ -298,9 +308,10 @@ class _Slab:
         rows = read_rows(data, h0, h1)
         grad = gradient_magnitude(rows, volume.spacing)[v0 - h0:v1 - h0]
         rows = rows[v0 - h0:v1 - h0]
-        q = np.rint(grad / unit)
+        grad /= unit
+        np.rint(grad, out=grad)
+        q = np.minimum(grad, GRADIENT_STEPS, out=grad).astype(np.uint16)
         del grad
-        q = np.minimum(q, GRADIENT_STEPS, out=q).astype(np.uint16)
 
         # 2-D histogram of the vertices this slab owns (the shared row s1*B belongs to the next slab),
         # as counts per (density bin, gradient step), a few rows at a time to bound the temporaries.
@@ -359,19 +370,43 @@ class _Slab:
             self.octree_gradient.append(nodes[..., 2:].astype(np.uint16))
 
 
-def _concatenate(parts, attr):
-    """One array from the slabs' pieces, each piece freed once copied, so the peak is the result
-    plus one piece rather than twice the result (np.empty touches no pages until written)."""
-    first = getattr(parts[0], attr)
-    n = sum(getattr(p, attr).shape[0] for p in parts)
-    out = np.empty((n,) + first.shape[1:], first.dtype)
-    pos = 0
-    for p in parts:
-        piece = getattr(p, attr)
-        out[pos:pos + piece.shape[0]] = piece
-        pos += piece.shape[0]
-        setattr(p, attr, None)
-    return out
+class _Growing:
+    """An array built by appending slabs' pieces, kept in blocks of _BLOCK_BYTES and joined at the end,
+    each block freed as soon as it is copied. Blocks that size come from mmap and go back to the
+    system when freed (small pieces would stay in the heap, and resizing zero-fills the new
+    capacity), so the peak is the result plus one block, not twice the result."""
+
+    def __init__(self):
+        self.blocks, self.fill, self.n = [], 0, 0
+
+    def append(self, piece):
+        pos = 0
+        while pos < piece.shape[0]:
+            if not self.blocks or self.fill == self.blocks[-1].shape[0]:
+                rows = max(1, _BLOCK_BYTES // max(piece[0].nbytes, 1))
+                self.blocks.append(np.empty((rows,) + piece.shape[1:], piece.dtype))
+                self.fill = 0
+            block = self.blocks[-1]
+            take = min(piece.shape[0] - pos, block.shape[0] - self.fill)
+            block[self.fill:self.fill + take] = piece[pos:pos + take]
+            self.fill += take
+            pos += take
+        self.n += piece.shape[0]
+        self.template = piece
+
+    def result(self):
+        out = np.empty((self.n,) + self.template.shape[1:], self.template.dtype)
+        pos = 0
+        while self.blocks:
+            block = self.blocks.pop(0)
+            take = min(block.shape[0], self.n - pos)
+            out[pos:pos + take] = block[:take]
+            pos += take
+            del block
+        return out
+
+
+_BLOCK_BYTES = 64 << 20
 
 
 def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
@@ -394,25 +429,35 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     step = max(1, int(slab_budget // per_layer))
     starts = range(0, grid[0], step)
     fine_hist = np.zeros((HIST_BINS[0], GRADIENT_STEPS + 1), np.int64)
-    parts = []
-    for s0 in (progress(starts, "preprocessing", len(starts)) if progress else starts):
-        part = _Slab(volume, B, grid, s0, min(s0 + step, grid[0]), unit, dens_edges, dens_lut)
-        fine_hist[:, :part.fine_hist.shape[1]] += part.fine_hist
-        part.fine_hist = None
-        parts.append(part)
+    grown = {name: _Growing() for name in ("brick_subcube", "brick_density", "brick_gradient")}
+    levels = int(np.log2(B))
+    octree_d, octree_g = [_Growing() for _ in range(levels)], [_Growing() for _ in range(levels)]
+    sub_parts = []
+    def make_slab(s0):
+        return _Slab(volume, B, grid, s0, min(s0 + step, grid[0]), unit, dens_edges, dens_lut)
 
-    brick_subcube = _concatenate(parts, "brick_subcube")
-    brick_density = _concatenate(parts, "brick_density")
-    brick_gradient = _concatenate(parts, "brick_gradient")
-    levels = len(parts[0].octree_density)
-    octree_density, octree_gradient = [], []
-    for j in range(levels):
-        for p in parts:
-            p.od, p.og = p.octree_density[j], p.octree_gradient[j]
-        octree_density.append(_concatenate(parts, "od"))
-        octree_gradient.append(_concatenate(parts, "og"))
-    sub_mm = np.concatenate([p.sub_mm for p in parts], axis=0)
-    del parts
+    # Slabs are independent and numpy releases the GIL in the heavy loops, so one thread per core
+    # (each holding one slab's temporaries) builds them side by side; they are appended in order.
+    workers = min(PREPROCESS_THREADS, len(starts))
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    made = pool.map(make_slab, starts) if pool else map(make_slab, starts)
+    for part in (progress(made, "preprocessing", len(starts)) if progress else made):
+        fine_hist[:, :part.fine_hist.shape[1]] += part.fine_hist
+        for name, g in grown.items():
+            g.append(getattr(part, name))
+        for j in range(levels):
+            octree_d[j].append(part.octree_density[j])
+            octree_g[j].append(part.octree_gradient[j])
+        sub_parts.append(part.sub_mm)
+        del part
+    brick_subcube, brick_density, brick_gradient = (grown[n].result() for n in
+                                                    ("brick_subcube", "brick_density", "brick_gradient"))
+    octree_density = [g.result() for g in octree_d]
+    octree_gradient = [g.result() for g in octree_g]
+    if pool:
+        pool.shutdown()
+    sub_mm = np.concatenate(sub_parts, axis=0)
+    del sub_parts
     brick_of = np.full(grid, -1, np.int32)
     brick_of.reshape(-1)[brick_subcube] = np.arange(brick_subcube.size, dtype=np.int32)
 
