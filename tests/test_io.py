@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import tilecast as tc
 from tilecast import io as tio
 from tilecast.errors import TilecastError, VolumeDataError, VolumeFileError
 from tilecast.io import load, load_raw
@@ -470,6 +471,42 @@ def test_nan_float_volume(tmp_path):
     np.save(tmp_path / "n.npy", arr)
     with expect(VolumeDataError, "n.npy", "NaN"):
         load(tmp_path / "n.npy")
+
+
+@pytest.mark.parametrize("bad", [np.inf, -np.inf])
+def test_infinite_float_volume(bad):
+    arr = sample("float32")
+    arr[0, 1, 2] = bad
+    with expect(VolumeDataError, "infinite", "(0, 1, 2)"):
+        tc.Volume(arr)
+
+
+def test_nan_found_in_a_later_slab_of_a_mapped_volume(tmp_path, monkeypatch):
+    """The finite check runs a slab at a time over mapped data; the position is the volume's."""
+    import tilecast.slabs as slabs
+    monkeypatch.setattr(slabs, "SLAB_BYTES", 1)          # one z slice per slab
+    arr = sample("float32")
+    arr[-1, 0, 1] = np.nan
+    np.save(tmp_path / "n.npy", arr)
+    with expect(VolumeDataError, "n.npy", "NaN", f"({arr.shape[0] - 1}, 0, 1)"):
+        load(tmp_path / "n.npy", mmap=True)
+
+
+def test_large_files_are_mapped_by_default(tmp_path, monkeypatch):
+    monkeypatch.setattr(tio, "MMAP_THRESHOLD", 1)
+    arr = sample("uint16")
+    write_raw(tmp_path / "v.raw", arr)
+    vol = load(write_sidecar(tmp_path, "v", arr.shape, "uint16"))
+    assert isinstance(vol.data, np.memmap) and np.array_equal(vol.data, arr)
+    assert not isinstance(load(tmp_path / "v.json", mmap=False).data, np.memmap)
+    monkeypatch.setattr(tio, "MMAP_THRESHOLD", arr.nbytes + 1)
+    assert not isinstance(load(tmp_path / "v.json").data, np.memmap)
+
+
+@pytest.mark.parametrize("spacing", [(0, 1, 1), (1, -2, 1), (1, 1, np.nan), (1, 1, np.inf), (1, 2)])
+def test_bad_spacing_in_the_python_api(spacing):
+    with expect(VolumeDataError, "spacing_zyx"):
+        tc.Volume(np.zeros((3, 3, 3), np.uint8), spacing=spacing)
 
 
 @pytest.mark.parametrize("shape", [(1, 4, 4), (4, 4, 1)])

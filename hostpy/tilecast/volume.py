@@ -31,7 +31,10 @@ class Volume:
             data = data.astype(data.dtype.newbyteorder("="))
         if min(data.shape) < 2:
             raise VolumeDataError(f"{name}: every axis needs at least 2 voxels, got shape_zyx {data.shape}")
-        spacing = tuple(float(s) for s in np.broadcast_to(np.asarray(spacing, dtype=np.float64), (3,)))
+        try:
+            spacing = tuple(float(s) for s in np.broadcast_to(np.asarray(spacing, dtype=np.float64), (3,)))
+        except (TypeError, ValueError):
+            raise VolumeDataError(f"{name}: spacing_zyx must be one or three positive numbers, got {spacing!r}") from None
         if not all(np.isfinite(s) and s > 0 for s in spacing):
             raise VolumeDataError(f"{name}: spacing_zyx must be three positive finite numbers, got {spacing}")
         lo, hi = _checked_range(data, name)
