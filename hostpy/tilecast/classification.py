@@ -10,10 +10,10 @@ from .transfer import DIFFUSE, SEMI_TRANSPARENT, TRANSPARENT
 
 
 class Classification:
-    def __init__(self, index, tf, epsilon=0.0, density_only=False):
+    def __init__(self, index, tf, epsilon=0.0, density_only=False, progress=None):
         """density_only: classify by density alone, as if every block held every gradient magnitude
         of the TF's range; pre-integration needs it, since it looks up a segment's mean gradient,
-        which may lie outside both end points' blocks."""
+        which may lie outside both end points' blocks. progress: as for preprocess.build_index."""
         self.index, self.tf, self.epsilon = index, tf, float(epsilon)
         dtable = tf.discrimination_table(self.epsilon)
         if density_only:
@@ -31,7 +31,8 @@ class Classification:
         bits = np.left_shift(np.uint64(1), np.arange(n_leaves, dtype=np.uint64))
         full = np.uint64(bits.sum(dtype=np.uint64))
         mask = np.where(classes[-1].reshape(-1) != TRANSPARENT, full, np.uint64(0)).astype(np.uint64)
-        for start in range(0, index.n_bricks, _BRICKS_PER_CHUNK):
+        starts = range(0, index.n_bricks, _BRICKS_PER_CHUNK)
+        for start in (progress(starts, "classifying", len(starts)) if progress and len(starts) > 8 else starts):
             leaves = index.octree_nodes(leaf_depth, start, start + _BRICKS_PER_CHUNK)   # (n, L, 4)
             visible = (classify(leaves) != TRANSPARENT).astype(np.uint64)
             mask[index.brick_subcube[start:start + _BRICKS_PER_CHUNK]] = (visible * bits).sum(axis=1, dtype=np.uint64)

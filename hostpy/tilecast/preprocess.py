@@ -162,7 +162,7 @@ class VolumeIndex:
 
     _ARRAYS = ("brick_of", "brick_subcube", "brick_density", "brick_gradient", "histogram")
 
-    def save(self, path, key):
+    def save(self, path, key, progress=None):
         arrays = {name: getattr(self, name) for name in self._ARRAYS}
         for i, lvl in enumerate(self.bono_levels):
             arrays[f"bono_{i}"] = lvl
@@ -173,7 +173,16 @@ class VolumeIndex:
         meta["key"] = key
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, lambda f: np.savez(f, **arrays))
+
+        def write(f):
+            # np.savez's layout (one .npy per array in an uncompressed zip), an array at a time so
+            # that a large index can report progress while gigabytes of bricks go to disk.
+            items = list(arrays.items())
+            with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+                for name, arr in (progress(items, "writing index cache", len(items)) if progress else items):
+                    with z.open(name + ".npy", "w", force_zip64=True) as out:
+                        np.lib.format.write_array(out, np.asanyarray(arr), allow_pickle=False)
+        atomic_write(path, write)
 
     _META = ("subcube", "shape", "spacing", "background", "dtype", "data_nbytes", "gradient_max", "gradient_unit",
              "value_range", "hist_density_range", "hist_gradient_range", "preprocess_seconds")
@@ -258,7 +267,7 @@ def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, pro
         return idx
     idx = _build(volume, subcube, progress)
     try:
-        idx.save(path, key)
+        idx.save(path, key, progress)
     except OSError:
         pass  # an unwritable cache only costs time, never a render
     return idx

@@ -1,5 +1,6 @@
 """Progress bars for the steps that take seconds or more on large volumes (hashing the data,
-preprocessing its slabs): tqdm on stderr, only when stderr is a terminal and not asked to be quiet."""
+preprocessing its slabs, writing the index cache, classifying millions of octree leaves for a new
+transfer function): tqdm on stderr, only when stderr is a terminal and not asked to be quiet."""
 from __future__ import annotations
 
 import sys
@@ -14,6 +15,6 @@ def progress_bar(quiet=False, stream=None):
     from tqdm import tqdm
 
     def wrap(iterable, description, total=None):
-        return tqdm(iterable, desc=description, total=total, file=stream, leave=False, unit="slab",
+        return tqdm(iterable, desc=description, total=total, file=stream, leave=False, unit="step",
                     dynamic_ncols=True)
     return wrap

@@ -103,6 +103,7 @@ class Renderer:
         if self.preintegrated and (blend != "composite" or self.shading is not None):
             raise RenderOptionError("preintegrated applies to blend 'composite' without shading")
         self.volume = volume
+        self.progress = progress
         self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir, progress=progress)
         self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
         idx = self.index
@@ -129,7 +130,8 @@ class Renderer:
         """Per-TF state (classes, masks, candidate blocks, classified table), kept for the last TF."""
         key = (id(tf), tf.table.ctypes.data, self.epsilon, self.step, self.blend, self.preintegrated)
         if self._tf_cache[0] != key:
-            cls = Classification(self.index, tf, self.epsilon, density_only=self.preintegrated)
+            cls = Classification(self.index, tf, self.epsilon, density_only=self.preintegrated,
+                                 progress=self.progress)
             if self.preintegrated:
                 table = preintegrated_table(tf, self.step)
             else:
