@@ -184,3 +184,38 @@ def test_k0_vs_k70(direct_renders):
 
 if __name__ == "__main__":
     sys.exit(_main(sys.argv[1]))
+
+
+def test_block_sizes_give_the_same_image(direct_renders):
+    """Phase I's block granularity (block_size: subcubes, or BONO nodes of 2, 4, ... subcubes that
+    the kernel walks as a grid) moves work between the phases but must not change the image."""
+    import scenes
+    from conftest import record_error
+    import tilecast as tc
+    from tilecast.errors import RenderOptionError
+
+    renderers, _ = direct_renders
+    n_coarse = 0
+    for sid, vol_name, tf_name, view, k, ert, w, h in SCENES:
+        base = renderers[vol_name]
+        idx = base.index
+        tf = scenes.transfer_function(base.volume, tf_name)
+        cam = scenes.camera(base.volume, view, w, h)
+        ref = None
+        for levels in range(idx.depth + 1):
+            r = tc.Renderer(base.volume, k=max(k, 5), ert=ert, step=0.5, cache=False, device=base.rt,
+                            block_size=idx.subcube << levels)
+            frame = r.render(tf, cam)
+            assert frame.stats["block_size"] == idx.subcube << levels
+            if ref is None:
+                ref = frame.rgba.copy()
+                continue
+            n_coarse += frame.stats["list_entries"] > 0
+            diff = float(np.abs(frame.rgba.astype(np.float64) - ref).max())
+            record_error(f"determinism: coarser Phase I blocks vs subcubes (tol {K_TOL:g})", diff,
+                         f"{sid}@{idx.subcube << levels}")
+            assert diff <= K_TOL, f"{sid}: block_size {idx.subcube << levels} differs by {diff:.3g}"
+        for bad in (idx.subcube + 1, idx.subcube * 3, idx.subcube << (idx.depth + 1), 0):
+            with pytest.raises(RenderOptionError, match="block_size"):
+                tc.Renderer(base.volume, cache=False, device=base.rt, block_size=bad)
+    assert n_coarse > 0                                  # lists of coarse blocks were walked

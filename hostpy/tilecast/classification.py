@@ -51,13 +51,33 @@ class Classification:
                                        padded.shape[2] // 2, 2).any(axis=(1, 3, 5))
             classes[l][~any_child] = TRANSPARENT
         self.bono_classes = classes
-        self.blocks = self._terminal_blocks()
+        self._blocks = {}
 
-    def _terminal_blocks(self):
-        """Walk the BONO tree a level at a time: transparent nodes drop out, diffuse nodes and
-        non-transparent subcubes become blocks, semi-transparent nodes open their children."""
+    @property
+    def blocks(self):
+        return self.blocks_above(0)
+
+    def blocks_above(self, levels=0):
+        """The terminal blocks when the BONO walk stops `levels` levels above the subcubes (0: the
+        paper's walk down to subcubes). A non-transparent node there becomes a block that the kernel
+        walks as a grid of subcubes, leaping the transparent ones, so the samples and the image are
+        the same; Phase I just has fewer, larger blocks to order and deal."""
+        levels = max(0, min(int(levels), self.index.depth))
+        if levels not in self._blocks:
+            self._blocks[levels] = self._terminal_blocks(self.index.depth - levels)
+        return self._blocks[levels]
+
+    def block_counts(self):
+        """Non-transparent BONO nodes per level (root first): blocks_above(j) has at most
+        counts[depth - j] + the diffuse nodes above."""
+        return [int((c != TRANSPARENT).sum()) for c in self.bono_classes]
+
+    def _terminal_blocks(self, stop):
+        """Walk the BONO tree a level at a time down to level `stop`: transparent nodes drop out,
+        diffuse nodes and non-transparent nodes at `stop` become blocks, semi-transparent nodes
+        above it open their children."""
         index = self.index
-        depth = index.depth
+        depth = stop
         frontier = np.zeros((1, 3), np.int64)                    # z, y, x node coords at level 0
         levels, coords = [], []
         for l in range(depth + 1):
@@ -78,7 +98,7 @@ class Classification:
         level = np.concatenate(levels)
         coord = np.concatenate(coords)
         lo, hi = index.box_of_level(level, coord)
-        kind = np.where(level == depth, BLOCK_SUBCUBE, BLOCK_DIFFUSE_NODE).astype(np.int32)
+        kind = np.where(level == index.depth, BLOCK_SUBCUBE, BLOCK_DIFFUSE_NODE).astype(np.int32)
         return {"level": level, "coord": coord, "lo": lo, "hi": hi, "kind": kind,
                 "weight": block_weight(lo, hi)}
 

@@ -141,14 +141,15 @@ def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
     return counts, kept, skipped
 
 
-def build_tile_lists(classification, camera, k, chunk=2048, threads=None):
+def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks=None):
     """Tile lists for one view. The screen is cut into one band of tile rows per thread (the
-    paper's static partition of Phase I); numpy releases the GIL in the heavy loops."""
+    paper's static partition of Phase I); numpy releases the GIL in the heavy loops.
+    blocks: the candidate blocks (default classification.blocks, the walk down to subcubes)."""
     index = classification.index
     tiles_x = -(-camera.width // TILE)
     tiles_y = -(-camera.height // TILE)
     n_tiles = tiles_x * tiles_y
-    cand = classification.blocks
+    cand = classification.blocks if blocks is None else blocks
     if k == 0 or cand["level"].size == 0:
         return TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
                          tiles_x, tiles_y, k, 0)
