@@ -106,11 +106,20 @@ def test_tf_json_that_does_not_parse(vol_json, tmp_path, capsys):
     (["--step", "0"], "step"),
     (["--ert", "1.5"], "ert"),
     (["--subcube", "3"], "subcube"),
+    (["--block-size", "12"], "block_size must be the subcube size (8) times a power of two"),
+    (["--block-size", "4"], "block_size"),
 ])
 def test_bad_options(opts, needle, vol_json, tmp_path, capsys):
     code, cap = run(["render", vol_json, "-o", tmp_path / "o.png", "--no-cache", *opts], capsys)
     assert code == 2 and needle in cap.err
     assert not (tmp_path / "o.png").exists()
+
+
+def test_block_size_and_quiet(vol_json, tmp_path, capsys):
+    code, cap = run(["render", vol_json, "-o", tmp_path / "o.png", "--no-cache", "--block-size", "16",
+                     "--quiet", "--stats", tmp_path / "s.json"], capsys)
+    assert code == 0 and (tmp_path / "o.png").exists()
+    assert json.loads((tmp_path / "s.json").read_text())["block_size"] == 16
 
 
 def test_output_folder_missing(vol_json, tmp_path, capsys):

@@ -90,6 +90,7 @@ def cmd_render(args):
                             fov=args.fov)
     renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
                         device=args.device, cache=not args.no_cache, blend=args.blend, progress=_progress(args),
+                        block_size=args.block_size,
                         shading=_shading_arg(args.shading), jitter=args.jitter, preintegrated=args.preintegrated)
     if tf is None:
         if args.blend != "composite" and not args.auto_tf:
@@ -194,6 +195,9 @@ def build_parser():
     r.add_argument("--size", type=_size, default=(512, 512), help="N or WxH pixels (default 512)")
     r.add_argument("--fov", type=float, default=30.0, help="vertical field of view in degrees (default 30)")
     r.add_argument("--k", type=int, default=70, help="Phase I list length bound; 0 = image order (default 70)")
+    r.add_argument("--block-size", type=int, default=None,
+                   help="side in cells of the smallest block Phase I lists: the subcube size times a power "
+                        "of two (default: chosen per transfer function; the image is the same)")
     r.add_argument("--step", type=float, default=0.5, help="sample step in smallest voxel spacings (default 0.5)")
     r.add_argument("--ert", type=float, default=0.99, help="early ray termination opacity (default 0.99)")
     r.add_argument("--device", default=None, help="OpenCL device: substring of its name or P:D (default: PoCL CPU)")
