@@ -223,3 +223,24 @@ def test_tile_weights_sum_list_blocks(index):
     for t in range(w.size):
         ents = lists.entries[lists.offsets[t]:lists.offsets[t + 1]]
         assert w[t] == int(lists.blocks["weight"][ents].astype(np.int64).sum())
+
+
+def test_block_level_choice(index, monkeypatch):
+    """The automatic block level: the finest with at most AUTO_BLOCKS nodes, coarser while the blocks
+    cover more than AUTO_PAIRS_PER_TILE tiles per screen tile (close views get coarser blocks)."""
+    import tilecast.phase1 as p1
+
+    cls = classification(index, "mixed")
+    cams = cameras(VOLUME)
+    counts = cls.block_counts()
+    depth = index.depth
+    monkeypatch.setattr(p1, "AUTO_PAIRS_PER_TILE", 10 ** 9)
+    for blocks in (10 ** 9, counts[depth] - 1, 0):
+        monkeypatch.setattr(p1, "AUTO_BLOCKS", blocks)
+        want = next((j for j in range(depth + 1) if counts[depth - j] <= blocks), depth)
+        assert p1.choose_block_levels(cls, cams["far_45_102"]) == want
+    monkeypatch.setattr(p1, "AUTO_BLOCKS", 10 ** 9)
+    monkeypatch.setattr(p1, "AUTO_PAIRS_PER_TILE", 0)
+    assert p1.choose_block_levels(cls, cams["far_45_102"]) == depth
+    monkeypatch.setattr(p1, "AUTO_PAIRS_PER_TILE", 3)
+    assert p1.choose_block_levels(cls, cams["close_15_12"]) >= p1.choose_block_levels(cls, cams["far_45_102"])

@@ -141,6 +141,38 @@ def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
     return counts, kept, skipped
 
 
+# Which blocks Phase I lists. Its cost grows with blocks x the tiles each covers, while the kernel's
+# per-sample leaf masks do the fine skipping anyway, so lists of BONO nodes above the subcubes (walked
+# by the kernel as subcube grids: same samples, same image) are usually cheaper in both phases.
+# Measured on 2 cores, 1024^2, k = 70 (Phase I / Phase II seconds for blocks of 8^3 / 16^3 / 32^3 cells):
+#   bonsai far (three views): 0.164 / 0.084 / 0.051 and 0.89 / 0.83 / 0.68;
+#   bonsai close (four views): 16^3 0.46 / 1.94, 32^3 0.21 / 1.86; mr_head close: 0.43 -> 0.15, same Phase II;
+#   RMI-like 1024^3 far: 0.555 / 0.133 / 0.066 and 1.02 / 0.98 / 1.05; close: best at 32^3 (Phase II
+#   2.07 s against 2.27 at 64^3, as the ESL efficiency falls from 70 % to 64 %).
+# So: the finest level with at most AUTO_BLOCKS non-transparent nodes, made coarser while the blocks
+# would cover more than AUTO_PAIRS_PER_TILE tiles per screen tile on average (close views).
+AUTO_BLOCKS = 2048
+AUTO_PAIRS_PER_TILE = 10
+
+
+def choose_block_levels(classification, camera):
+    """Levels above the subcubes where Phase I's BONO walk stops, for this classification and view."""
+    counts = classification.block_counts()
+    depth = len(counts) - 1
+    levels = next((j for j in range(depth + 1) if counts[depth - j] <= AUTO_BLOCKS), depth)
+    spacing_xyz = np.array(classification.index.spacing[::-1])
+    tiles_x, tiles_y = -(-camera.width // TILE), -(-camera.height // TILE)
+    while levels < depth:
+        blocks = classification.blocks_above(levels)
+        rect = tile_rects(camera, blocks["lo"] * spacing_xyz, blocks["hi"] * spacing_xyz, tiles_x, tiles_y)
+        rect = rect[rect[:, 0] >= 0]
+        pairs = int(((rect[:, 2] - rect[:, 0] + 1) * (rect[:, 3] - rect[:, 1] + 1)).sum())
+        if pairs <= AUTO_PAIRS_PER_TILE * tiles_x * tiles_y:
+            break
+        levels += 1
+    return levels
+
+
 def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks=None):
     """Tile lists for one view. The screen is cut into one band of tile rows per thread (the
     paper's static partition of Phase I); numpy releases the GIL in the heavy loops.

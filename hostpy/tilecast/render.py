@@ -11,7 +11,7 @@ from .classification import Classification
 from .errors import RenderOptionError, TilecastError
 from .frame import Frame
 from .layouts import COUNTER_FIELDS, FRAME_DTYPE
-from .phase1 import TILE, build_tile_lists
+from .phase1 import TILE, build_tile_lists, choose_block_levels
 from .preintegration import preintegrated_table
 from .preprocess import DEFAULT_SUBCUBE, build_index
 from .tasks import geometric_tasks, zorder_tiles
@@ -78,7 +78,7 @@ class Renderer:
     of classifying each sample; empty-space skipping then classifies blocks by density alone;
     block_size: side in cells of the smallest block Phase I lists: the subcube size (the paper's
     walk down to subcubes) times a power of two, or None to choose per transfer function
-    (auto_block_levels); the image does not depend on it, only the split of work between the phases;
+    (phase1.choose_block_levels); the image does not depend on it, only the split of work between the phases;
     progress: passed to build_index (a progress-bar wrapper for long preprocessing loops)."""
 
     def __init__(self, volume, k=70, subcube=DEFAULT_SUBCUBE, step=0.5, ert=0.99, epsilon=0.0, device=None,
@@ -165,8 +165,10 @@ class Renderer:
         cls, tf_bufs = self.classification(tf)
         t_phase1 = time.perf_counter()
         k = self.k if self.blend == "composite" else 0    # projections walk the whole volume
-        levels = (auto_block_levels(cls) if self.block_size is None
-                  else (self.block_size // self.index.subcube).bit_length() - 1)
+        if self.block_size is not None:
+            levels = (self.block_size // self.index.subcube).bit_length() - 1
+        else:
+            levels = choose_block_levels(cls, camera) if k else 0
         lists = build_tile_lists(cls, camera, k, blocks=cls.blocks_above(levels))
 
         fine_x, fine_y = -(-w // FINE), -(-h // FINE)
@@ -250,26 +252,6 @@ class Renderer:
             "skipped_blocks": int(lists.skipped_blocks),
             "tiles": int(counts.size),
         }
-
-
-# Phase I lists blocks at the finest BONO level with at most this many non-transparent nodes. Its
-# cost grows with blocks x tiles, while the kernel's per-sample leaf masks do the fine skipping
-# anyway: measured on 2 cores, 1024^2, k = 70, the six far views, one run per volume,
-# bonsai 256^3 (10951 subcube blocks): Phase I 0.164 s at 8^3 blocks, 0.084 at 16^3, 0.051 at 32^3,
-# Phase II 0.89 / 0.83 / 0.68 s; RMI-like 1024^3 (161760): Phase I 0.555 / 0.133 / 0.066 s,
-# Phase II 1.02 / 0.98 / 1.05 s (0.99 s at 64^3); ESL efficiency fell by 1-3 points (8 at 64^3).
-# Close views gain more in Phase I (bonsai: 0.77 / 0.50 / 0.22 s) at the same Phase II.
-AUTO_BLOCKS = 2048
-
-
-def auto_block_levels(cls):
-    """Levels above the subcubes where the BONO walk of Phase I stops for this classification."""
-    counts = cls.block_counts()
-    depth = len(counts) - 1
-    for levels in range(depth + 1):
-        if counts[depth - levels] <= AUTO_BLOCKS:
-            return levels
-    return depth
 
 
 def _scale_rounded_up(scale):
