@@ -307,76 +307,106 @@ def _histogram_bins(edges, values):
 
 
 class _Slab:
-    """The index parts of subcube layers [s0, s1), computed from vertex rows s0*B .. s1*B."""
+    """The index parts of subcube layers [s0, s1), computed from vertex rows s0*B .. s1*B; a single
+    layer too big for the slab budget is done in `bands` bands of subcube rows along y, each with
+    its own one-row halo (the bricks then still come out in subcube order)."""
 
-    def __init__(self, volume, B, grid, s0, s1, unit, dens_edges, dens_lut):
+    def __init__(self, volume, B, grid, s0, s1, unit, dens_edges, dens_lut, bands=1):
+        assert bands == 1 or s1 - s0 == 1
         data = volume.data
         nz = data.shape[0]
         v0, v1 = s0 * B, min(s1 * B + 1, nz)
         h0, h1 = max(v0 - 1, 0), min(v1 + 1, nz)            # halo rows for the central differences
         rows = read_rows(data, h0, h1)
-        grad = gradient_magnitude(rows, volume.spacing)[v0 - h0:v1 - h0]
-        rows = rows[v0 - h0:v1 - h0]
-        grad /= unit
-        np.rint(grad, out=grad)
-        q = np.minimum(grad, GRADIENT_STEPS, out=grad).astype(np.uint16)
-        del grad
-
-        # 2-D histogram of the vertices this slab owns (the shared row s1*B belongs to the next slab),
-        # as counts per (density bin, gradient step), a few rows at a time to bound the temporaries.
-        own = rows.shape[0] if v1 == nz else s1 * B - v0
-        steps = int(q[:own].max(initial=0)) + 1
+        edges = np.unique(np.linspace(0, grid[1], bands + 1).astype(int))
+        parts = [_band(volume, B, grid, s0, s1, int(y0), int(y1), rows, h0, unit, dens_edges, dens_lut)
+                 for y0, y1 in zip(edges[:-1], edges[1:])]
+        steps = max(p["fine_hist"].shape[1] for p in parts)
         self.fine_hist = np.zeros((HIST_BINS[0], steps), np.int64)
-        chunk = max(1, (4 << 20) // max(rows[0].size, 1))
-        lut_lo = int(volume.value_range[0]) if dens_lut is not None else 0
-        for r0 in range(0, own, chunk):
-            r1 = min(r0 + chunk, own)
-            dbin = _density_bins(rows[r0:r1], dens_edges, dens_lut, lut_lo)
-            key = dbin.reshape(-1) * steps + q[r0:r1].reshape(-1)
-            self.fine_hist += np.bincount(key, minlength=HIST_BINS[0] * steps).reshape(HIST_BINS[0], steps)
+        for p in parts:
+            self.fine_hist[:, :p["fine_hist"].shape[1]] += p["fine_hist"]
+        self.sub_mm = np.concatenate([p["sub_mm"] for p in parts], axis=1)
+        for name in ("brick_subcube", "brick_density", "brick_gradient"):
+            setattr(self, name, np.concatenate([p[name] for p in parts]))
+        self.octree_density = [np.concatenate([p["octree_density"][j] for p in parts])
+                               for j in range(len(parts[0]["octree_density"]))]
+        self.octree_gradient = [np.concatenate([p["octree_gradient"][j] for p in parts])
+                                for j in range(len(parts[0]["octree_gradient"]))]
 
-        # Vertex arrays padded by edge replication to layers*B + 1 rows and grid*B + 1 per axis:
-        # replicas repeat vertices of the same brick, so min/max and interpolation are unchanged.
-        layers = s1 - s0
-        pad = [(0, layers * B + 1 - rows.shape[0]), (0, grid[1] * B + 1 - rows.shape[1]),
-               (0, grid[2] * B + 1 - rows.shape[2])]
-        dens_p = np.pad(rows, pad, mode="edge")
-        grad_p = np.pad(q, pad, mode="edge")
-        del rows, q
 
-        # Leaf nodes: 2x2x2 cells = 3x3x3 vertices at stride 2 (separable min/max filters).
-        leaf = []
-        for arr, op in ((dens_p, np.minimum), (dens_p, np.maximum), (grad_p, np.minimum), (grad_p, np.maximum)):
-            r = arr
-            for axis in (0, 1, 2):
-                r = _window3_stride2(r, axis, op)
-            leaf.append(r.astype(np.float32))
-        leaf_mm = np.stack(leaf, axis=-1)                             # (layers*B/2, Gy*B/2, Gx*B/2, 4)
-        del leaf
-        sub_levels = _minmax_levels(leaf_mm, int(np.log2(B)) - 1)      # finest first, last = subcubes
-        self.sub_mm = sub_levels[-1]                                   # gradient still in uint16 steps
+def _band(volume, B, grid, s0, s1, y0, y1, slab_rows, h0, unit, dens_edges, dens_lut):
+    """Subcube layers [s0, s1) x subcube rows [y0, y1) from the slab's rows (which start at row h0)."""
+    data = volume.data
+    nz, ny = data.shape[:2]
+    v0, v1 = s0 * B, min(s1 * B + 1, nz)
+    yv0, yv1 = y0 * B, min(y1 * B + 1, ny)
+    yh0, yh1 = max(yv0 - 1, 0), min(yv1 + 1, ny)
+    grad = gradient_magnitude(slab_rows[:, yh0:yh1], volume.spacing)[v0 - h0:v1 - h0, yv0 - yh0:yv1 - yh0]
+    rows = slab_rows[v0 - h0:v1 - h0, yv0:yv1]
+    grad /= unit
+    np.rint(grad, out=grad)
+    q = np.minimum(grad, GRADIENT_STEPS, out=grad).astype(np.uint16)
+    del grad
+    out = {}
 
-        # A constant subcube (every vertex the same density, zero gradient) needs no brick: its samples
-        # are its density, which the BONO leaf holds.
-        uniform = (self.sub_mm[..., 0] == self.sub_mm[..., 1]) & (self.sub_mm[..., 3] == 0)
-        local = np.flatnonzero(~uniform.reshape(-1))
-        self.brick_subcube = (local + s0 * grid[1] * grid[2]).astype(np.int32)
-        zyx = np.unravel_index(local, (layers, grid[1], grid[2]))
-        win = (B + 1,) * 3
-        self.brick_density = np.ascontiguousarray(
-            np.lib.stride_tricks.sliding_window_view(dens_p, win)[::B, ::B, ::B][zyx])
-        self.brick_gradient = np.ascontiguousarray(
-            np.lib.stride_tricks.sliding_window_view(grad_p, win)[::B, ::B, ::B][zyx])
-        del dens_p, grad_p
+    # 2-D histogram of the vertices this band owns (the shared rows at s1*B and y1*B belong to the
+    # next slab or band), as counts per (density bin, gradient step), a few rows at a time.
+    own_z = rows.shape[0] if v1 == nz else s1 * B - v0
+    own_y = rows.shape[1] if yv1 == ny else y1 * B - yv0
+    steps = int(q[:own_z, :own_y].max(initial=0)) + 1
+    fine_hist = np.zeros((HIST_BINS[0], steps), np.int64)
+    chunk = max(1, (4 << 20) // max(own_y * rows.shape[2], 1))
+    lut_lo = int(volume.value_range[0]) if dens_lut is not None else 0
+    for r0 in range(0, own_z, chunk):
+        r1 = min(r0 + chunk, own_z)
+        dbin = _density_bins(rows[r0:r1, :own_y], dens_edges, dens_lut, lut_lo)
+        key = dbin.reshape(-1) * steps + q[r0:r1, :own_y].reshape(-1)
+        fine_hist += np.bincount(key, minlength=HIST_BINS[0] * steps).reshape(HIST_BINS[0], steps)
+    out["fine_hist"] = fine_hist
 
-        # Subcube octrees: node min/max per brick at each depth, z-major order inside the subcube.
-        self.octree_density, self.octree_gradient = [], []
-        for depth, lvl in enumerate(reversed(sub_levels)):
-            h = 1 << depth
-            g = lvl.reshape(layers, h, grid[1], h, grid[2], h, MINMAX).transpose(0, 2, 4, 1, 3, 5, 6)
-            nodes = g.reshape(-1, h ** 3, MINMAX)[local]
-            self.octree_density.append(nodes[..., :2].astype(data.dtype))
-            self.octree_gradient.append(nodes[..., 2:].astype(np.uint16))
+    # Vertex arrays padded by edge replication to layers*B + 1 rows and grid*B + 1 per axis:
+    # replicas repeat vertices of the same brick, so min/max and interpolation are unchanged.
+    layers, rows_y = s1 - s0, y1 - y0
+    pad = [(0, layers * B + 1 - rows.shape[0]), (0, rows_y * B + 1 - rows.shape[1]),
+           (0, grid[2] * B + 1 - rows.shape[2])]
+    dens_p = np.pad(rows, pad, mode="edge")
+    grad_p = np.pad(q, pad, mode="edge")
+    del rows, q
+
+    # Leaf nodes: 2x2x2 cells = 3x3x3 vertices at stride 2 (separable min/max filters).
+    leaf = []
+    for arr, op in ((dens_p, np.minimum), (dens_p, np.maximum), (grad_p, np.minimum), (grad_p, np.maximum)):
+        r = arr
+        for axis in (0, 1, 2):
+            r = _window3_stride2(r, axis, op)
+        leaf.append(r.astype(np.float32))
+    leaf_mm = np.stack(leaf, axis=-1)                             # (layers*B/2, rows_y*B/2, Gx*B/2, 4)
+    del leaf
+    sub_levels = _minmax_levels(leaf_mm, int(np.log2(B)) - 1)      # finest first, last = subcubes
+    out["sub_mm"] = sub_mm = sub_levels[-1]                        # gradient still in uint16 steps
+
+    # A constant subcube (every vertex the same density, zero gradient) needs no brick: its samples
+    # are its density, which the BONO leaf holds.
+    uniform = (sub_mm[..., 0] == sub_mm[..., 1]) & (sub_mm[..., 3] == 0)
+    local = np.flatnonzero(~uniform.reshape(-1))
+    zl, yl, xl = np.unravel_index(local, (layers, rows_y, grid[2]))
+    out["brick_subcube"] = (((s0 + zl) * grid[1] + y0 + yl) * grid[2] + xl).astype(np.int32)
+    win = (B + 1,) * 3
+    out["brick_density"] = np.ascontiguousarray(
+        np.lib.stride_tricks.sliding_window_view(dens_p, win)[::B, ::B, ::B][zl, yl, xl])
+    out["brick_gradient"] = np.ascontiguousarray(
+        np.lib.stride_tricks.sliding_window_view(grad_p, win)[::B, ::B, ::B][zl, yl, xl])
+    del dens_p, grad_p
+
+    # Subcube octrees: node min/max per brick at each depth, z-major order inside the subcube.
+    out["octree_density"], out["octree_gradient"] = [], []
+    for depth, lvl in enumerate(reversed(sub_levels)):
+        h = 1 << depth
+        g = lvl.reshape(layers, h, rows_y, h, grid[2], h, MINMAX).transpose(0, 2, 4, 1, 3, 5, 6)
+        nodes = g.reshape(-1, h ** 3, MINMAX)[local]
+        out["octree_density"].append(nodes[..., :2].astype(data.dtype))
+        out["octree_gradient"].append(nodes[..., 2:].astype(np.uint16))
+    return out
 
 
 class _Growing:
@@ -436,6 +466,7 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
 
     per_layer = B * (ny + B) * (nx + B) * _SLAB_BYTES_PER_VERTEX
     step = max(1, int(slab_budget // per_layer))
+    bands = 1 if step > 1 else min(grid[1], -(-per_layer // max(int(slab_budget), 1)))
     starts = range(0, grid[0], step)
     fine_hist = np.zeros((HIST_BINS[0], GRADIENT_STEPS + 1), np.int64)
     grown = {name: _Growing() for name in ("brick_subcube", "brick_density", "brick_gradient")}
@@ -443,7 +474,7 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     octree_d, octree_g = [_Growing() for _ in range(levels)], [_Growing() for _ in range(levels)]
     sub_parts = []
     def make_slab(s0):
-        return _Slab(volume, B, grid, s0, min(s0 + step, grid[0]), unit, dens_edges, dens_lut)
+        return _Slab(volume, B, grid, s0, min(s0 + step, grid[0]), unit, dens_edges, dens_lut, bands)
 
     # Slabs are independent and numpy releases the GIL in the heavy loops, so one thread per core
     # (each holding one slab's temporaries) builds them side by side; they are appended in order.
