@@ -92,6 +92,14 @@ inline float lerp3(float v000, float v001, float v010, float v011,
     return e + fz * (f - e);
 }
 
+// Gradient magnitude in world units at (fx, fy, fz) of the cell whose first vertex is G[0]: the
+// bricks hold it in steps of fp->gradient_unit.
+inline float gradient_in_cell(__global const GRAD_T* G, float fx, float fy, float fz, __constant FrameParams* fp)
+{
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    return lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz) * fp->gradient_unit;
+}
+
 inline void composite_entry(Ray* r, __global const float* e)
 {
     float w = 1.0f - r->ca;
@@ -211,7 +219,7 @@ inline void value_at(Ray* r, int i, float delta, __constant FrameParams* fp,
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     *d = lerp3((float)D[0], (float)D[1], (float)D[Y], (float)D[Y + 1],
                (float)D[Z], (float)D[Z + 1], (float)D[Z + Y], (float)D[Z + Y + 1], fx, fy, fz);
-    *g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz) * fp->gradient_unit;
+    *g = gradient_in_cell(G, fx, fy, fz, fp);
 }
 
 // Composites the segment from the known previous sample to sample i with value (d, g), fetching
@@ -304,8 +312,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
         float v000 = (float)D[0], v001 = (float)D[1], v010 = (float)D[Y], v011 = (float)D[Y + 1];
         float v100 = (float)D[Z], v101 = (float)D[Z + 1], v110 = (float)D[Z + Y], v111 = (float)D[Z + Y + 1];
         float d = lerp3(v000, v001, v010, v011, v100, v101, v110, v111, fx, fy, fz);
-        float g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz)
-                  * fp->gradient_unit;
+        float g = gradient_in_cell(G, fx, fy, fz, fp);
 #if PREINT
         if (pi_sample(r, i, d, g, delta, ert, fp, VOLUME_ARGS, table))
             return 1;
@@ -408,8 +415,7 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
         if (BLEND == 1 ? d > r->best_d : d < r->best_d) {
             __global const GRAD_T* G = G0 + (cz * BRICK_SIDE + cy) * BRICK_SIDE + cx;
             r->best_d = d;
-            r->best_g = lerp3(G[0], G[1], G[Y], G[Y + 1], G[Z], G[Z + 1], G[Z + Y], G[Z + Y + 1], fx, fy, fz)
-                        * fp->gradient_unit;
+            r->best_g = gradient_in_cell(G, fx, fy, fz, fp);
         }
     }
 }
