@@ -35,6 +35,10 @@ def parse_args(argv):
     p.add_argument("--dense", action="store_true", help="the dense-throughput ceiling (bench/dense.py)")
     p.add_argument("--plots", action="store_true", help="PNG plots of the k sweep and Table V (bench/plots.py)")
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
+    p.add_argument("--lanes", type=int, choices=(1, 8), default=None,
+                   help="samples per vector step in the kernel (default: chosen by device type)")
+    p.add_argument("--lanes-peer", action="store_true",
+                   help="also time one sample per step (lanes = 1) at k, as a ratio in the same run")
     p.add_argument("--vtk-peer", action="store_true",
                    help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
     return p.parse_args(argv)
@@ -63,12 +67,12 @@ def main(argv=None):
     distances = args.distances.split(",")
     results = {"env": env, "datasets": []}
     for vol in volumes:
-        renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True)
+        renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=args.lanes)
         idx = renderer.index
         tf = tc.default_transfer_function(idx)
         entry = {"name": vol.name, "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
                  "index": idx.sizes(), "preprocess_seconds": idx.preprocess_seconds,
-                 "index_from_cache": bool(idx.from_cache), "runs": []}
+                 "index_from_cache": bool(idx.from_cache), "lanes": renderer.lanes, "runs": []}
         for size in sizes:
             for dist in distances:
                 for k in sorted({0, args.k}):
@@ -78,6 +82,15 @@ def main(argv=None):
                     print(f"{vol.name} {size}² {dist} k={k}: "
                           f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps "
                           f"({time.perf_counter() - t:.0f} s)")
+        if args.lanes_peer and renderer.lanes != 1:
+            one_lane = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=1)
+            for size in sizes:
+                for dist in distances:
+                    recs = measure_views(one_lane, tf, vol, dist, size, args.k, repeats=args.repeats)
+                    entry.setdefault("lanes_peer", []).append(
+                        {"size": size, "distance": dist, "k": args.k, "lanes": 1, "views": recs})
+                    print(f"{vol.name} {size}² {dist} k={args.k} lanes=1: "
+                          f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps")
         if args.vtk_peer:
             from . import vtk_peer
             if vtk_peer.vtk_available():

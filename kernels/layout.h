@@ -44,6 +44,7 @@ typedef struct {
     float specular;
     float shininess;
     int jitter_seed;
+    int last_brick;         // the brick whose data ends the brick buffers (LANES 8 reads past a pair)
 } FrameParams;
 
 #define N_COUNTERS 5        // compositions_k, traversal_k, compositions_beyond, traversal_beyond, tasks

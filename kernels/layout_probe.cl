@@ -20,5 +20,5 @@ __kernel void layout_probe(__global int* out)
     out[i++] = OFF(FrameParams, ng); out[i++] = OFF(FrameParams, size); out[i++] = OFF(FrameParams, grid);
     out[i++] = OFF(FrameParams, spacing); out[i++] = OFF(FrameParams, ambient); out[i++] = OFF(FrameParams, diffuse);
     out[i++] = OFF(FrameParams, specular); out[i++] = OFF(FrameParams, shininess);
-    out[i++] = OFF(FrameParams, jitter_seed);
+    out[i++] = OFF(FrameParams, jitter_seed); out[i++] = OFF(FrameParams, last_brick);
 }

@@ -5,7 +5,8 @@
 // that cannot contribute. Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those
 // builtins are not inlined.
 // Build options: BLEND (0 composite, 1 maximum, 2 minimum intensity), SHADING (0/1), JITTER (0/1),
-// PREINT (0/1: composite pre-integrated segments between consecutive samples).
+// PREINT (0/1: composite pre-integrated segments between consecutive samples), LANES (1, or 8:
+// march 8 consecutive samples of a ray at once in vector lanes, for CPU devices).
 #include "layout.h"
 
 #ifndef BLEND
@@ -19,6 +20,9 @@
 #endif
 #ifndef PREINT
 #define PREINT 0
+#endif
+#ifndef LANES
+#define LANES 1
 #endif
 
 // Sample i of a ray sits at t = (i + jitter) * delta; jitter is 0 unless built with JITTER.
@@ -262,6 +266,175 @@ inline int pi_leave(Ray* r, int i, int i_last, float delta, float ert, __constan
 }
 #endif
 
+#if LANES == 8
+// Eight consecutive samples of one ray in vector lanes. PoCL does not vectorise the per-ray loops
+// across work-items (they diverge), so the SIMD is explicit and along the ray instead.
+#if defined(__clang__)
+#define TO_FLOAT8(v) __builtin_convertvector((v), float8)
+#define TO_INT8(v) __builtin_convertvector((v), int8)
+#define TO_UINT8(v) __builtin_convertvector((v), uint8)
+#else
+#define TO_FLOAT8(v) convert_float8(v)
+#define TO_INT8(v) convert_int8_rtz(v)
+#define TO_UINT8(v) convert_uint8(v)
+#endif
+
+// A cell corner pair (x, x+1) for each lane.
+typedef struct {
+    float8 lo, hi;
+} CornerPairs;
+
+#if defined(__AVX2__)
+// One AVX2 gather of eight dwords at byte offsets `off` from p loads both corners of a pair for
+// every lane: half the loads of eight element reads, and no per-lane inserts. x86 reads unaligned
+// dwords; the host builds LANES 8 only for CPU devices.
+#define GATHER_DWORDS(p, off) __builtin_ia32_gatherd_d256((int8)0, (const int*)(ulong)(p), (off), (int8)(-1), 1)
+#endif
+
+#define LANE_READS(P, o, k) (float8)((float)P[o.s0 + (k)], (float)P[o.s1 + (k)], (float)P[o.s2 + (k)], \
+    (float)P[o.s3 + (k)], (float)P[o.s4 + (k)], (float)P[o.s5 + (k)], (float)P[o.s6 + (k)], (float)P[o.s7 + (k)])
+
+// Densities at vertex offsets o + row and o + row + 1 of a brick. A dword read at a one-byte
+// density reaches two bytes past the pair: `gather_safe` is 0 where that would leave the buffer
+// (the last brick), and element reads are used there.
+inline CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int row, int gather_safe)
+{
+    CornerPairs p;
+#if defined(__AVX2__)
+    if (gather_safe) {
+        const DENSITY_T minus_one = (DENSITY_T)-1;
+        if (sizeof(DENSITY_T) == 4) {    // float
+            p.lo = as_float8(GATHER_DWORDS(D, (o + row) * 4));
+            p.hi = as_float8(GATHER_DWORDS(D, (o + row + 1) * 4));
+        } else if (sizeof(DENSITY_T) == 2) {
+            int8 g = GATHER_DWORDS(D, (o + row) * 2);
+            if (minus_one < (DENSITY_T)0) {   // short: sign-extend each half
+                p.lo = TO_FLOAT8((g << 16) >> 16);
+                p.hi = TO_FLOAT8(g >> 16);
+            } else {
+                p.lo = TO_FLOAT8(g & 0xffff);
+                p.hi = TO_FLOAT8((g >> 16) & 0xffff);
+            }
+        } else {
+            int8 g = GATHER_DWORDS(D, o + row);
+            p.lo = TO_FLOAT8(g & 0xff);
+            p.hi = TO_FLOAT8((g >> 8) & 0xff);
+        }
+        return p;
+    }
+#endif
+    p.lo = LANE_READS(D, o, row);
+    p.hi = LANE_READS(D, o, row + 1);
+    return p;
+}
+
+// Gradient steps at vertex offsets o + row and o + row + 1 (ushort: a dword covers the pair exactly).
+inline CornerPairs gradient_pairs(__global const GRAD_T* G, int8 o, int row)
+{
+    CornerPairs p;
+#if defined(__AVX2__)
+    int8 g = GATHER_DWORDS(G, (o + row) * 2);
+    p.lo = TO_FLOAT8(g & 0xffff);
+    p.hi = TO_FLOAT8((g >> 16) & 0xffff);
+#else
+    p.lo = LANE_READS(G, o, row);
+    p.hi = LANE_READS(G, o, row + 1);
+#endif
+    return p;
+}
+
+// Trilinear interpolation from the four corner pairs (rows y, y+1 at z and z+1) of each lane's cell.
+inline float8 lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01, CornerPairs r11,
+                          float8 fx, float8 fy, float8 fz)
+{
+    float8 a = r00.lo + fx * (r00.hi - r00.lo);
+    float8 b = r10.lo + fx * (r10.hi - r10.lo);
+    float8 c = r01.lo + fx * (r01.hi - r01.lo);
+    float8 d = r11.lo + fx * (r11.hi - r11.lo);
+    float8 e = a + fy * (b - a);
+    float8 f = c + fy * (d - c);
+    return e + fz * (f - e);
+}
+
+// march_subcube's loop for a brick, eight samples per step, with the same arithmetic per sample
+// as the one-sample loop and compositing in sample order: the image and the counters are the same.
+inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const DENSITY_T* D0,
+                             __global const GRAD_T* G0, int gather_safe, int ia, int ib, float delta,
+                             float ert, __constant FrameParams* fp, __global const float* table)
+{
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    const uint mask_lo = (uint)mask, mask_hi = (uint)(mask >> 32);
+    const float fnx = (float)box.nx, fny = (float)box.ny, fnz = (float)box.nz;
+    const float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
+    // The colour lives in registers for the march (the Ray is in memory: march_subcube is not inlined).
+    float cr = r->cr, cg = r->cg, cb = r->cb, ca = r->ca;
+    uint comp = 0, trav = 0;
+    int opaque = 0;
+    for (int i = ia; i <= ib && !opaque; i += 8) {
+        const int8 ii = (int8)(i, i + 1, i + 2, i + 3, i + 4, i + 5, i + 6, i + 7);
+        // cell_of_sample, per lane
+        float8 t = (TO_FLOAT8(ii) + JIT(r)) * delta;
+        float8 qx = r->ox + t * r->dx - box.lx, qy = r->oy + t * r->dy - box.ly, qz = r->oz + t * r->dz - box.lz;
+        qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
+        qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
+        qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
+        int8 x = TO_INT8(qx), y = TO_INT8(qy), z = TO_INT8(qz);
+        x = x > box.nx - 1 ? box.nx - 1 : x;
+        y = y > box.ny - 1 ? box.ny - 1 : y;
+        z = z > box.nz - 1 ? box.nz - 1 : z;
+        float8 fx = qx - TO_FLOAT8(x), fy = qy - TO_FLOAT8(y), fz = qz - TO_FLOAT8(z);
+        // Leaf-mask test; lanes past ib never composite.
+        int8 leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
+        uint8 word = leaf < 32 ? (uint8)mask_lo : (uint8)mask_hi;
+        int8 hit = ((word >> TO_UINT8(leaf & 31)) & 1u) != 0u;
+        hit &= ii <= ib;
+        if (!(hit.s0 | hit.s1 | hit.s2 | hit.s3 | hit.s4 | hit.s5 | hit.s6 | hit.s7)) {
+            trav += ib - i + 1 < 8 ? ib - i + 1 : 8;
+            continue;
+        }
+        int8 o = (z * BRICK_SIDE + y) * BRICK_SIDE + x;
+        float8 d = lerp3_lanes(density_pairs(D0, o, 0, gather_safe), density_pairs(D0, o, Y, gather_safe),
+                               density_pairs(D0, o, Z, gather_safe), density_pairs(D0, o, Z + Y, gather_safe),
+                               fx, fy, fz);
+        float8 g = lerp3_lanes(gradient_pairs(G0, o, 0), gradient_pairs(G0, o, Y),
+                               gradient_pairs(G0, o, Z), gradient_pairs(G0, o, Z + Y), fx, fy, fz)
+                   * fp->gradient_unit;
+        // tf_entry, per lane
+        float8 xd = (d - fp->density_lo) * fp->density_scale;
+        float8 xg = (g - fp->gradient_lo) * fp->gradient_scale;
+        xd = xd < 0.0f ? 0.0f : (xd > nd1 ? nd1 : xd);
+        xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
+        const int8 entry = (TO_INT8(xd) * fp->ng + TO_INT8(xg)) * 4;
+        // Front to back, one lane after the other (the opacity of each sample weighs the next).
+#define COMPOSITE_LANE(n, s) \
+        if (!opaque && i + n <= ib) { \
+            if (hit.s) { \
+                __global const float* e = table + entry.s; \
+                float w = 1.0f - ca; \
+                cr += w * e[0]; \
+                cg += w * e[1]; \
+                cb += w * e[2]; \
+                ca += w * e[3]; \
+                comp++; \
+                opaque = ca >= ert; \
+            } else { \
+                trav++; \
+            } \
+        }
+        COMPOSITE_LANE(0, s0) COMPOSITE_LANE(1, s1) COMPOSITE_LANE(2, s2) COMPOSITE_LANE(3, s3)
+        COMPOSITE_LANE(4, s4) COMPOSITE_LANE(5, s5) COMPOSITE_LANE(6, s6) COMPOSITE_LANE(7, s7)
+#undef COMPOSITE_LANE
+    }
+    r->cr = cr;
+    r->cg = cg;
+    r->cb = cb;
+    r->ca = ca;
+    r->comp += comp;
+    r->trav += trav;
+    return opaque;
+}
+#endif
+
 // Samples ia..ib of the ray, all inside subcube (sx, sy, sz) up to rounding. Returns 1 once the
 // ray is opaque (A >= ert).
 inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta, float ert,
@@ -293,6 +466,10 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
+#if LANES == 8 && !PREINT && !SHADING
+    return march_brick_lanes(r, box, mask, D0, G0, sizeof(DENSITY_T) > 1 || brick != fp->last_brick, ia, ib,
+                             delta, ert, fp, table);
+#endif
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
         int cx, cy, cz;

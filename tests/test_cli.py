@@ -122,6 +122,21 @@ def test_block_size_and_quiet(vol_json, tmp_path, capsys):
     assert json.loads((tmp_path / "s.json").read_text())["block_size"] == 16
 
 
+def test_lanes(vol_json, tmp_path, capsys):
+    outs = []
+    for lanes in ("1", "8"):
+        png, stats = tmp_path / f"o{lanes}.png", tmp_path / f"s{lanes}.json"
+        code, cap = run(["render", vol_json, "-o", png, "--no-cache", "--lanes", lanes, "--stats", stats], capsys)
+        assert code == 0
+        assert json.loads(stats.read_text())["lanes"] == int(lanes)
+        outs.append(png.read_bytes())
+    assert outs[0] == outs[1]
+    with pytest.raises(SystemExit) as exit_info:      # argparse refuses the choice
+        run(["render", vol_json, "-o", tmp_path / "o4.png", "--no-cache", "--lanes", "4"], capsys)
+    assert exit_info.value.code == 2 and "--lanes" in capsys.readouterr().err
+    assert not (tmp_path / "o4.png").exists()
+
+
 def test_output_folder_missing(vol_json, tmp_path, capsys):
     code, cap = run(["render", vol_json, "-o", tmp_path / "nope" / "o.png", "--no-cache"], capsys)
     assert code == 2 and "nope" in cap.err

@@ -219,3 +219,55 @@ def test_block_sizes_give_the_same_image(direct_renders):
             with pytest.raises(RenderOptionError, match="block_size"):
                 tc.Renderer(base.volume, cache=False, device=base.rt, block_size=bad)
     assert n_coarse > 0                                  # lists of coarse blocks were walked
+
+
+LANE_CASES = [  # (volume, subcube, TF, view, k, jitter): every density type, both subcube sizes, inside views
+    ("shell", 4, "1d", "z45_a102_close", 5, None),
+    ("aniso", 8, "gradient_band", "inside", 70, None),
+    ("odd", 4, "1d", "z75_a12_far", 0, 7),
+    ("random16", 8, "gradient_band", "z15_a102_far", 70, None),
+    ("ml41", 8, "1d", "z45_a12_close", 70, 3),
+    ("headsq", 4, "gradient_band", "z45_a102_close", 70, None),
+    ("tooth", 8, "1d", "z75_a12_far", 5, None),
+    ("bonsai4", 8, "gradient_band", "inside", 70, None),
+]
+
+
+@pytest.mark.parametrize("vol_name,subcube,tf_name,view,k,jitter", LANE_CASES,
+                         ids=[f"{c[0]}-B{c[1]}" for c in LANE_CASES])
+def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, jitter):
+    """lanes=8 (eight samples per step in vector lanes, AVX2 gathers on x86) does per sample the
+    arithmetic of lanes=1 and composites in the same order: images and counters must be equal."""
+    import scenes
+    import tilecast as tc
+    from conftest import device_spec
+
+    vol = scenes.volume(vol_name)
+    if vol is None:
+        pytest.skip(f"volume {vol_name!r} not available")
+    frames = []
+    for lanes in (1, 8):
+        r = tc.Renderer(vol, k=k, subcube=subcube, ert=0.99, step=0.5, cache=False, device=device_spec(),
+                        lanes=lanes, jitter=jitter)
+        assert r.lanes == lanes
+        tf = scenes.transfer_function(vol, tf_name)
+        frames.append(r.render(tf, scenes.camera(vol, view, 53, 47)))
+    one, eight = frames
+    assert one.stats["compositions"] > 0
+    for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond"):
+        assert one.stats[key] == eight.stats[key], key
+    assert np.array_equal(one.rgba, eight.rgba), float(np.abs(one.rgba - eight.rgba).max())
+
+
+def test_lanes_option():
+    import scenes
+    import tilecast as tc
+    from conftest import device_spec
+    from tilecast.errors import RenderOptionError
+
+    vol = scenes.volume("shell")
+    r = tc.Renderer(vol, cache=False, device=device_spec())
+    assert r.lanes == (8 if r.rt.is_cpu else 1)
+    for bad in (0, 2, 4, 16, True, "8", 8.0):
+        with pytest.raises(RenderOptionError, match="lanes"):
+            tc.Renderer(vol, cache=False, device=r.rt, lanes=bad)

@@ -87,9 +87,10 @@ class Runtime:
         self.ctx = cl.Context([device])
         self.queue = cl.CommandQueue(self.ctx)
         self.compute_units = device.max_compute_units
+        self.is_cpu = bool(device.type & cl.device_type.CPU)
         # A CPU device reads host memory in place through USE_HOST_PTR (measured on PoCL: no second
         # copy of a 1 GiB buffer); elsewhere (Oclgrind, GPUs) read-only data is copied as usual.
-        self.zero_copy = bool(device.type & cl.device_type.CPU) and "Portable Computing Language" in device.platform.name
+        self.zero_copy = self.is_cpu and "Portable Computing Language" in device.platform.name
         self._programs = {}
 
     def describe(self):

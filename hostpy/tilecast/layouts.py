@@ -45,6 +45,7 @@ FRAME_DTYPE = np.dtype([
     ("specular", np.float32),
     ("shininess", np.float32),
     ("jitter_seed", np.int32),       # per-pixel ray start offsets (used when built with JITTER)
+    ("last_brick", np.int32),        # n_bricks - 1: the one brick LANES 8 must not read past
 ], align=True)
 
 # Per-work-item counters written at the end of Phase II (summed per work-group on the host).

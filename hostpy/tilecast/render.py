@@ -18,6 +18,7 @@ from .tasks import geometric_tasks, zorder_tiles
 from .transfer import TransferFunction
 
 FINE = 8                                   # fine (task) tile side in pixels = one work-group
+LANES_CPU = 8                              # samples per vector step on CPU devices (one AVX2 register)
 _C_TYPES = {"uint8": "uchar", "uint16": "ushort", "int16": "short", "float32": "float"}
 
 
@@ -79,11 +80,14 @@ class Renderer:
     block_size: side in cells of the smallest block Phase I lists: the subcube size (the paper's
     walk down to subcubes) times a power of two, or None to choose per transfer function
     (phase1.choose_block_levels); the image does not depend on it, only the split of work between the phases;
+    lanes: samples of a ray marched at once in vector lanes: 8 (explicit SIMD, for CPU devices, where
+    PoCL does not vectorise per-ray loops), 1 (one sample per step, for GPUs), or None to choose by
+    the device type; the image does not depend on it;
     progress: passed to build_index (a progress-bar wrapper for long preprocessing loops)."""
 
     def __init__(self, volume, k=70, subcube=DEFAULT_SUBCUBE, step=0.5, ert=0.99, epsilon=0.0, device=None,
                  cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False,
-                 block_size=None, progress=None):
+                 block_size=None, lanes=None, progress=None):
         self.k = _check_int("k", k, 0)
         self.step = _check_positive("step", step)
         self.ert = float(ert)
@@ -127,13 +131,19 @@ class Renderer:
         }
         self._tf_cache = (None, None)
         self.work_groups = self.rt.compute_units
+        if lanes is None:
+            lanes = LANES_CPU if self.rt.is_cpu else 1
+        if isinstance(lanes, bool) or not isinstance(lanes, (int, np.integer)) or lanes not in (1, LANES_CPU):
+            raise RenderOptionError(f"lanes must be 1, {LANES_CPU} or None, got {lanes!r}")
+        self.lanes = int(lanes)
 
     def _kernel(self):
         """The Phase II kernel built for this volume and the current blend/shading/jitter options."""
         defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
                    "DENSITY_T": _C_TYPES[str(self.index.dtype)], "GRAD_T": "ushort", "FINE": FINE,
                    "BLEND": BLEND_MODES[self.blend], "SHADING": int(self.shading is not None),
-                   "JITTER": int(self.jitter is not None), "PREINT": int(self.preintegrated)}
+                   "JITTER": int(self.jitter is not None), "PREINT": int(self.preintegrated),
+                   "LANES": self.lanes}
         return self.rt.kernel("render.cl", "render", defines)
 
     def classification(self, tf):
@@ -201,6 +211,7 @@ class Renderer:
         stats = self._stats(counters, owner, lists, tasks, phase1_seconds, phase2_seconds,
                             t_phase1 - t_start)
         stats["block_size"] = self.index.subcube << levels
+        stats["lanes"] = self.lanes
         return Frame(image, stats)
 
     def _frame_params(self, tf, camera, lists, fine_x, fine_y, n_tasks, k):
@@ -229,6 +240,7 @@ class Renderer:
         for key, v in (self.shading or {}).items():
             fp[key] = v
         fp["jitter_seed"] = self.jitter or 0
+        fp["last_brick"] = idx.n_bricks - 1
         return fp
 
     def _stats(self, counters, owner, lists, tasks, phase1_s, phase2_s, classify_s):
