@@ -284,6 +284,10 @@ typedef struct {
     float8 lo, hi;
 } CornerPairs;
 
+// PoCL left density_pairs out of line (a struct of two float8 through memory per call): inlining the
+// lane helpers measured 0.77x the Phase II time of bonsai 1024^2 far.
+#define LANE_HELPER __attribute__((always_inline)) inline
+
 #if defined(__AVX2__)
 // One AVX2 gather of eight dwords at byte offsets `off` from p loads both corners of a pair for
 // every lane: half the loads of eight element reads, and no per-lane inserts. x86 reads unaligned
@@ -297,7 +301,7 @@ typedef struct {
 // Densities at vertex offsets o + row and o + row + 1 of a brick. A dword read at a one-byte
 // density reaches two bytes past the pair: `gather_safe` is 0 where that would leave the buffer
 // (the last brick), and element reads are used there.
-inline CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int row, int gather_safe)
+LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int row, int gather_safe)
 {
     CornerPairs p;
 #if defined(__AVX2__)
@@ -329,7 +333,7 @@ inline CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int row, i
 }
 
 // Gradient steps at vertex offsets o + row and o + row + 1 (ushort: a dword covers the pair exactly).
-inline CornerPairs gradient_pairs(__global const GRAD_T* G, int8 o, int row)
+LANE_HELPER CornerPairs gradient_pairs(__global const GRAD_T* G, int8 o, int row)
 {
     CornerPairs p;
 #if defined(__AVX2__)
@@ -344,7 +348,7 @@ inline CornerPairs gradient_pairs(__global const GRAD_T* G, int8 o, int row)
 }
 
 // Trilinear interpolation from the four corner pairs (rows y, y+1 at z and z+1) of each lane's cell.
-inline float8 lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01, CornerPairs r11,
+LANE_HELPER float8 lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01, CornerPairs r11,
                           float8 fx, float8 fy, float8 fz)
 {
     float8 a = r00.lo + fx * (r00.hi - r00.lo);
