@@ -285,8 +285,13 @@ typedef struct {
 } CornerPairs;
 
 // PoCL left density_pairs out of line (a struct of two float8 through memory per call): inlining the
-// lane helpers measured 0.77x the Phase II time of bonsai 1024^2 far.
+// lane helpers measured 0.77x the Phase II time of bonsai 1024^2 far. Only for x86: forced inlining
+// at -O0 emits an LLVM intrinsic that Oclgrind's interpreter lacks.
+#if defined(__AVX2__)
 #define LANE_HELPER __attribute__((always_inline)) inline
+#else
+#define LANE_HELPER inline
+#endif
 
 #if defined(__AVX2__)
 // One AVX2 gather of eight dwords at byte offsets `off` from p loads both corners of a pair for
