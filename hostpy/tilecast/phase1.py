@@ -83,11 +83,11 @@ class TileLists:
 
     def tile_weights(self):
         """Summed weights of the blocks on each tile's list."""
-        w = np.zeros(self.tiles_x * self.tiles_y, np.int64)
-        if self.entries.size:
-            tile_of_entry = np.repeat(np.arange(w.size), self.counts())
-            np.add.at(w, tile_of_entry, self.blocks["weight"][self.entries].astype(np.int64))
-        return w
+        # Each tile's entries are contiguous: differences of one running sum (np.add.at took 15-33 ms
+        # per 1024^2 frame, this about 3).
+        running = np.zeros(self.entries.size + 1, np.int64)
+        np.cumsum(self.blocks["weight"][self.entries], out=running[1:])
+        return running[self.offsets[1:]] - running[self.offsets[:-1]]
 
 
 def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
