@@ -273,10 +273,16 @@ inline int pi_leave(Ray* r, int i, int i_last, float delta, float ert, __constan
 #define TO_FLOAT8(v) __builtin_convertvector((v), float8)
 #define TO_INT8(v) __builtin_convertvector((v), int8)
 #define TO_UINT8(v) __builtin_convertvector((v), uint8)
+#if defined(__AVX2__)
+#define SQRT8(v) __builtin_ia32_sqrtps256(v)    // sqrt(float8) is an out-of-line library call on PoCL
+#else
+#define SQRT8(v) sqrt(v)
+#endif
 #else
 #define TO_FLOAT8(v) convert_float8(v)
 #define TO_INT8(v) convert_int8_rtz(v)
 #define TO_UINT8(v) convert_uint8(v)
+#define SQRT8(v) sqrt(v)
 #endif
 
 // A cell corner pair (x, x+1) for each lane.
@@ -402,9 +408,9 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
             continue;
         }
         int8 o = (z * BRICK_SIDE + y) * BRICK_SIDE + x;
-        float8 d = lerp3_lanes(density_pairs(D0, o, 0, gather_safe), density_pairs(D0, o, Y, gather_safe),
-                               density_pairs(D0, o, Z, gather_safe), density_pairs(D0, o, Z + Y, gather_safe),
-                               fx, fy, fz);
+        const CornerPairs c00 = density_pairs(D0, o, 0, gather_safe), c10 = density_pairs(D0, o, Y, gather_safe);
+        const CornerPairs c01 = density_pairs(D0, o, Z, gather_safe), c11 = density_pairs(D0, o, Z + Y, gather_safe);
+        float8 d = lerp3_lanes(c00, c10, c01, c11, fx, fy, fz);
         float8 g = lerp3_lanes(gradient_pairs(G0, o, 0), gradient_pairs(G0, o, Y),
                                gradient_pairs(G0, o, Z), gradient_pairs(G0, o, Z + Y), fx, fy, fz)
                    * fp->gradient_unit;
@@ -414,15 +420,42 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
         xd = xd < 0.0f ? 0.0f : (xd > nd1 ? nd1 : xd);
         xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
         const int8 entry = (TO_INT8(xd) * fp->ng + TO_INT8(xg)) * 4;
+#if SHADING
+        // march_subcube's headlight shading, per lane (v000 = c00.lo, v001 = c00.hi, v010 = c10.lo, ...).
+        float8 ax = c00.hi - c00.lo, bx = c10.hi - c10.lo, cx_ = c01.hi - c01.lo, dx_ = c11.hi - c11.lo;
+        float8 ex = ax + fy * (bx - ax), gx_ = ex + fz * ((cx_ + fy * (dx_ - cx_)) - ex);
+        float8 ay = c10.lo - c00.lo, by = c10.hi - c00.hi, cy_ = c11.lo - c01.lo, dy_ = c11.hi - c01.hi;
+        float8 ey = ay + fx * (by - ay), gy_ = ey + fz * ((cy_ + fx * (dy_ - cy_)) - ey);
+        float8 az = c01.lo - c00.lo, bz = c01.hi - c00.hi, cz_ = c11.lo - c10.lo, dz_ = c11.hi - c10.hi;
+        float8 ez = az + fx * (bz - az), gz_ = ez + fy * ((cz_ + fx * (dz_ - cz_)) - ez);
+        gx_ /= fp->spacing[0];
+        gy_ /= fp->spacing[1];
+        gz_ /= fp->spacing[2];
+        float8 gg = gx_ * gx_ + gy_ * gy_ + gz_ * gz_;
+        float8 ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / SQRT8(gg);
+        ndl = ndl < 0.0f ? -ndl : ndl;
+        ndl = gg > 1e-20f ? ndl : 1.0f;
+        const float8 lit = fp->ambient + fp->diffuse * ndl;
+        const float n_ = fp->shininess;
+        const float8 spec_weight = fp->specular * (ndl / (n_ - n_ * ndl + ndl));
+#define SHADE(s) \
+                float spec = spec_weight.s * e[3]; \
+                cr += w * (e[0] * lit.s + spec); \
+                cg += w * (e[1] * lit.s + spec); \
+                cb += w * (e[2] * lit.s + spec);
+#else
+#define SHADE(s) \
+                cr += w * e[0]; \
+                cg += w * e[1]; \
+                cb += w * e[2];
+#endif
         // Front to back, one lane after the other (the opacity of each sample weighs the next).
 #define COMPOSITE_LANE(n, s) \
         if (!opaque && i + n <= ib) { \
             if (hit.s) { \
                 __global const float* e = table + entry.s; \
                 float w = 1.0f - ca; \
-                cr += w * e[0]; \
-                cg += w * e[1]; \
-                cb += w * e[2]; \
+                SHADE(s) \
                 ca += w * e[3]; \
                 comp++; \
                 opaque = ca >= ert; \
@@ -433,6 +466,7 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
         COMPOSITE_LANE(0, s0) COMPOSITE_LANE(1, s1) COMPOSITE_LANE(2, s2) COMPOSITE_LANE(3, s3)
         COMPOSITE_LANE(4, s4) COMPOSITE_LANE(5, s5) COMPOSITE_LANE(6, s6) COMPOSITE_LANE(7, s7)
 #undef COMPOSITE_LANE
+#undef SHADE
     }
     r->cr = cr;
     r->cg = cg;
@@ -475,7 +509,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
-#if LANES == 8 && !PREINT && !SHADING
+#if LANES == 8 && !PREINT
     return march_brick_lanes(r, box, mask, D0, G0, sizeof(DENSITY_T) > 1 || brick != fp->last_brick, ia, ib,
                              delta, ert, fp, table);
 #endif

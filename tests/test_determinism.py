@@ -221,21 +221,24 @@ def test_block_sizes_give_the_same_image(direct_renders):
     assert n_coarse > 0                                  # lists of coarse blocks were walked
 
 
-LANE_CASES = [  # (volume, subcube, TF, view, k, jitter): every density type, both subcube sizes, inside views
-    ("shell", 4, "1d", "z45_a102_close", 5, None),
-    ("aniso", 8, "gradient_band", "inside", 70, None),
-    ("odd", 4, "1d", "z75_a12_far", 0, 7),
-    ("random16", 8, "gradient_band", "z15_a102_far", 70, None),
-    ("ml41", 8, "1d", "z45_a12_close", 70, 3),
-    ("headsq", 4, "gradient_band", "z45_a102_close", 70, None),
-    ("tooth", 8, "1d", "z75_a12_far", 5, None),
-    ("bonsai4", 8, "gradient_band", "inside", 70, None),
+LANE_CASES = [  # (volume, subcube, TF, view, k, options): every density type, both subcube sizes, inside views
+    ("shell", 4, "1d", "z45_a102_close", 5, {}),
+    ("aniso", 8, "gradient_band", "inside", 70, {}),
+    ("odd", 4, "1d", "z75_a12_far", 0, {"jitter": 7}),
+    ("random16", 8, "gradient_band", "z15_a102_far", 70, {}),
+    ("ml41", 8, "1d", "z45_a12_close", 70, {"jitter": 3}),
+    ("headsq", 4, "gradient_band", "z45_a102_close", 70, {}),
+    ("tooth", 8, "1d", "z75_a12_far", 5, {}),
+    ("bonsai4", 8, "gradient_band", "inside", 70, {}),
+    ("aniso", 4, "1d", "z45_a12_close", 5, {"shading": True}),
+    ("ml41", 8, "gradient_band", "inside", 70, {"shading": {"specular": 0.6, "shininess": 7.0}}),
+    ("tooth", 8, "1d", "z15_a102_close", 70, {"shading": True, "jitter": 11}),
 ]
 
 
-@pytest.mark.parametrize("vol_name,subcube,tf_name,view,k,jitter", LANE_CASES,
-                         ids=[f"{c[0]}-B{c[1]}" for c in LANE_CASES])
-def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, jitter):
+@pytest.mark.parametrize("vol_name,subcube,tf_name,view,k,options", LANE_CASES,
+                         ids=[f"{c[0]}-B{c[1]}-{'-'.join(c[5]) or 'plain'}" for c in LANE_CASES])
+def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, options):
     """lanes=8 (eight samples per step in vector lanes, AVX2 gathers on x86) does per sample the
     arithmetic of lanes=1 and composites in the same order: images and counters must be equal."""
     import scenes
@@ -248,7 +251,7 @@ def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, j
     frames = []
     for lanes in (1, 8):
         r = tc.Renderer(vol, k=k, subcube=subcube, ert=0.99, step=0.5, cache=False, device=device_spec(),
-                        lanes=lanes, jitter=jitter)
+                        lanes=lanes, **options)
         assert r.lanes == lanes
         tf = scenes.transfer_function(vol, tf_name)
         frames.append(r.render(tf, scenes.camera(vol, view, 53, 47)))
