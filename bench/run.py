@@ -37,6 +37,10 @@ def parse_args(argv):
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
     p.add_argument("--lanes", type=int, choices=(1, 8), default=None,
                    help="samples per vector step in the kernel (default: chosen by device type)")
+    p.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
+                   help="pixels per list tile side (default 2, the paper's)")
+    p.add_argument("--tile-peer", type=int, choices=(4, 8), default=None,
+                   help="also time this list tile size at k, as a ratio against --tile-size in the same run")
     p.add_argument("--lanes-peer", action="store_true",
                    help="also time one sample per step (lanes = 1) at k, as a ratio in the same run")
     p.add_argument("--vtk-peer", action="store_true",
@@ -67,12 +71,13 @@ def main(argv=None):
     distances = args.distances.split(",")
     results = {"env": env, "datasets": []}
     for vol in volumes:
-        renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=args.lanes)
+        renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=args.lanes, tile_size=args.tile_size)
         idx = renderer.index
         tf = tc.default_transfer_function(idx)
         entry = {"name": vol.name, "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
                  "index": idx.sizes(), "preprocess_seconds": idx.preprocess_seconds,
-                 "index_from_cache": bool(idx.from_cache), "lanes": renderer.lanes, "runs": []}
+                 "index_from_cache": bool(idx.from_cache), "lanes": renderer.lanes,
+                 "tile_size": renderer.tile_size, "runs": []}
         for size in sizes:
             for dist in distances:
                 for k in sorted({0, args.k}):
@@ -82,14 +87,20 @@ def main(argv=None):
                     print(f"{vol.name} {size}² {dist} k={k}: "
                           f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps "
                           f"({time.perf_counter() - t:.0f} s)")
+        peers = []
         if args.lanes_peer and renderer.lanes != 1:
-            one_lane = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=1)
+            peers.append(("lanes_peer", {"lanes": 1, "tile_size": args.tile_size}))
+        if args.tile_peer and args.tile_peer != args.tile_size:
+            peers.append(("tile_peer", {"lanes": args.lanes, "tile_size": args.tile_peer}))
+        for key, options in peers:
+            peer = tc.Renderer(vol, k=args.k, device=rt, cache=True, **options)
             for size in sizes:
                 for dist in distances:
-                    recs = measure_views(one_lane, tf, vol, dist, size, args.k, repeats=args.repeats)
-                    entry.setdefault("lanes_peer", []).append(
-                        {"size": size, "distance": dist, "k": args.k, "lanes": 1, "views": recs})
-                    print(f"{vol.name} {size}² {dist} k={args.k} lanes=1: "
+                    recs = measure_views(peer, tf, vol, dist, size, args.k, repeats=args.repeats)
+                    entry.setdefault(key, []).append({"size": size, "distance": dist, "k": args.k,
+                                                      "lanes": peer.lanes, "tile_size": peer.tile_size,
+                                                      "views": recs})
+                    print(f"{vol.name} {size}² {dist} k={args.k} lanes={peer.lanes} tile={peer.tile_size}: "
                           f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps")
         if args.vtk_peer:
             from . import vtk_peer

@@ -81,22 +81,27 @@ def report(results):
             parts.append(f"## k sweep: {e['name']} {e['sweep'][0]['size']}² {e['sweep'][0]['distance']} "
                          f"(k* = {_kstar(e)})\n\n"
                          + _table(["k", "frame s", "Phase I s", "beyond %", "ESL"], rows))
-    rows = []
-    for e in results["datasets"]:
-        for one in e.get("lanes_peer", []):
-            run = _runs(e, one["size"], one["distance"], one["k"])
-            if run:
-                fps = 1 / mean_over_views(run[0]["views"], ("frame_seconds", "median"))
-                fps1 = 1 / mean_over_views(one["views"], ("frame_seconds", "median"))
-                p2 = mean_over_views(run[0]["views"], ("phase2_seconds", "median"))
-                p2_1 = mean_over_views(one["views"], ("phase2_seconds", "median"))
-                rows.append([e["name"], f"{one['size']}²", one["distance"], one["k"], f"{fps:.2f}", f"{fps1:.2f}",
-                             f"{fps / fps1:.2f}", f"{p2_1 / p2:.2f}"])
-    if rows:
-        lanes = {e.get("lanes") for e in results["datasets"] if e.get("lanes_peer")}
-        parts.append(f"## Peer: one sample per kernel step (lanes = 1) against {'/'.join(map(str, lanes))} lanes\n\n"
-                     + _table(["dataset", "screen", "view", "k", "fps (lanes)", "fps (lanes = 1)", "speed-up",
-                               "Phase II speed-up"], rows))
+    for key, what in (("lanes_peer", "lanes"), ("tile_peer", "tile_size")):
+        rows = []
+        for e in results["datasets"]:
+            for peer in e.get(key, []):
+                run = _runs(e, peer["size"], peer["distance"], peer["k"])
+                if not run:
+                    continue
+                v, pv = run[0]["views"], peer["views"]
+                fps = 1 / mean_over_views(v, ("frame_seconds", "median"))
+                fps_p = 1 / mean_over_views(pv, ("frame_seconds", "median"))
+                rows.append([e["name"], f"{peer['size']}²", peer["distance"], peer["k"], e.get(what), peer[what],
+                             f"{fps:.2f}", f"{fps_p:.2f}", f"{fps_p / fps:.2f}",
+                             f"{mean_over_views(v, ('phase1_seconds', 'median')):.3f} / "
+                             f"{mean_over_views(pv, ('phase1_seconds', 'median')):.3f}",
+                             f"{mean_over_views(v, ('phase2_seconds', 'median')):.3f} / "
+                             f"{mean_over_views(pv, ('phase2_seconds', 'median')):.3f}"])
+        if rows:
+            title = {"lanes": "vector lanes (samples per kernel step)", "tile_size": "list tile side in pixels"}[what]
+            parts.append(f"## Peer in the same run: another {title}\n\n" + _table(
+                ["dataset", "screen", "view", "k", what, f"peer {what}", "fps", "fps (peer)", "peer / main",
+                 "Phase I s (main / peer)", "Phase II s (main / peer)"], rows))
     if results.get("scaling"):
         parts.append(table_v(results))
     if results.get("dense"):

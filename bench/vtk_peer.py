@@ -557,6 +557,8 @@ def parse_args(argv):
                    help="threads for both: VTK's mapper and PoCL (POCL_MAX_PTHREAD_COUNT, unless already set)")
     p.add_argument("--gradient", default="ramp", choices=("ramp", "none", "both"))
     p.add_argument("--k", type=int, default=70)
+    p.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
+                   help="tilecast's list tile side in pixels (default 2, the paper's)")
     p.add_argument("--out", default="bench/results")
     return p.parse_args(argv)
 
@@ -579,7 +581,7 @@ def main(argv=None):
     load_start, started = list(os.getloadavg()), time.strftime("%Y-%m-%d %H:%M:%S")
     vol = load_dataset(args.dataset, folder)
     rt = tc.clrt.default_runtime(None)
-    renderer = tc.Renderer(vol, k=args.k, device=rt)
+    renderer = tc.Renderer(vol, k=args.k, device=rt, tile_size=args.tile_size)
     views = _parse_views(args.views)
     results = []
     grads = ["ramp", "none"] if args.gradient == "both" else [args.gradient]

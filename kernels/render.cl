@@ -1,12 +1,16 @@
 // Phase II of Wang & JaJa: persistent work-groups (one per compute unit) take tasks, ranges of
 // Z-ordered fine tiles, from an atomic counter; each work-item casts the ray of one pixel of the
-// fine tile through its 2x2 tile's block list, then, if the list was full and the ray is not yet
+// fine tile through its list tile's block list, then, if the list was full and the ray is not yet
 // opaque, on through the subcube grid, skipping subcubes the TF makes transparent.
-// Compile-time: SUBCUBE, LOG2_SUBCUBE, DENSITY_T, GRAD_T, FINE (fine tile side in pixels).
+// Compile-time: SUBCUBE, LOG2_SUBCUBE, DENSITY_T, GRAD_T, FINE (fine tile side in pixels), LOG2_TILE
+// (log2 of the list tile side in pixels: 1 for the paper's 2x2 tiles).
 #include "layout.h"
 #include "sampling.h"
 
 #define GROUP_SIZE (FINE * FINE)
+#ifndef LOG2_TILE
+#define LOG2_TILE 1
+#endif
 
 inline float safe_inverse(float d) { return 1.0f / (d < 0.0f ? (d > -1e-20f ? -1e-20f : d) : (d < 1e-20f ? 1e-20f : d)); }
 
@@ -115,7 +119,7 @@ void render(__constant FrameParams* fp,
 #endif
 
             // Within k: the tile's list, front to back.
-            const int tile = (py >> 1) * fp->tiles_x + (px >> 1);
+            const int tile = (py >> LOG2_TILE) * fp->tiles_x + (px >> LOG2_TILE);
             const int e0 = tile_offsets[tile], e1 = tile_offsets[tile + 1];
             for (int e = e0; e < e1 && !done; ++e) {
                 __global const Block* b = blocks + tile_blocks[e];

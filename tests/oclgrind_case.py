@@ -11,7 +11,7 @@ to stderr; this script only has to run every kernel on small cases. It renders a
 subcube grid) and k = 0 (image order only) from outside and from inside the volume, and k = 70
 (lists only) from outside, with 2 work-groups racing on the task counter (--compute-units 2);
 renders the other kernel builds this tilecast offers (blend modes, shading, jitter,
-pre-integration, one or eight vector lanes: whichever Renderer accepts) at k = 3 on a 12x12 image; and runs the layout_probe
+pre-integration, one or eight vector lanes, 8x8 list tiles: whichever Renderer accepts) at k = 3 on a 12x12 image; and runs the layout_probe
 kernel. The images are checked for finiteness and against each other (k must not change pixels);
 "OCLGRIND CASE OK" ends the output.
 
@@ -83,7 +83,8 @@ def run_layout_probe(rt):
 
 def kernel_variants():
     """The other builds of the render kernel that this tilecast offers (Renderer keyword arguments,
-    detected from its signature): blend modes, shading, jittered starts, pre-integration, lanes."""
+    detected from its signature): blend modes, shading, jittered starts, pre-integration, lanes,
+    list tile size."""
     params = inspect.signature(tc.Renderer.__init__).parameters
     out = []
     if "blend" in params:
@@ -96,6 +97,8 @@ def kernel_variants():
         out.append({"preintegrated": True})
     if "lanes" in params:
         out += [{"lanes": 1}, {"lanes": 8}]
+    if "tile_size" in params:
+        out.append({"tile_size": 8})
     return out
 
 

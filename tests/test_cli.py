@@ -122,19 +122,22 @@ def test_block_size_and_quiet(vol_json, tmp_path, capsys):
     assert json.loads((tmp_path / "s.json").read_text())["block_size"] == 16
 
 
-def test_lanes(vol_json, tmp_path, capsys):
+@pytest.mark.parametrize("flag,values,bad", [("--lanes", ("1", "8"), "4"), ("--tile-size", ("2", "8"), "3")])
+def test_kernel_choices_give_the_same_png(flag, values, bad, vol_json, tmp_path, capsys):
+    """--lanes and --tile-size change how the work is done, not the image; argparse refuses other values."""
+    key = flag.lstrip("-").replace("-", "_")
     outs = []
-    for lanes in ("1", "8"):
-        png, stats = tmp_path / f"o{lanes}.png", tmp_path / f"s{lanes}.json"
-        code, cap = run(["render", vol_json, "-o", png, "--no-cache", "--lanes", lanes, "--stats", stats], capsys)
+    for value in values:
+        png, stats = tmp_path / f"o{value}.png", tmp_path / f"s{value}.json"
+        code, cap = run(["render", vol_json, "-o", png, "--no-cache", flag, value, "--stats", stats], capsys)
         assert code == 0
-        assert json.loads(stats.read_text())["lanes"] == int(lanes)
+        assert json.loads(stats.read_text())[key] == int(value)
         outs.append(png.read_bytes())
     assert outs[0] == outs[1]
-    with pytest.raises(SystemExit) as exit_info:      # argparse refuses the choice
-        run(["render", vol_json, "-o", tmp_path / "o4.png", "--no-cache", "--lanes", "4"], capsys)
-    assert exit_info.value.code == 2 and "--lanes" in capsys.readouterr().err
-    assert not (tmp_path / "o4.png").exists()
+    with pytest.raises(SystemExit) as exit_info:
+        run(["render", vol_json, "-o", tmp_path / "bad.png", "--no-cache", flag, bad], capsys)
+    assert exit_info.value.code == 2 and flag in capsys.readouterr().err
+    assert not (tmp_path / "bad.png").exists()
 
 
 def test_output_folder_missing(vol_json, tmp_path, capsys):

@@ -221,6 +221,35 @@ def test_block_sizes_give_the_same_image(direct_renders):
     assert n_coarse > 0                                  # lists of coarse blocks were walked
 
 
+def test_tile_sizes_give_the_same_image(direct_renders):
+    """Larger list tiles (one list shared by 4x4 or 8x8 pixels instead of the paper's 2x2) move
+    blocks that a ray misses onto its list, where the box test skips them: the image is the same."""
+    import scenes
+    import tilecast as tc
+    from conftest import record_error
+    from tilecast.errors import RenderOptionError
+
+    renderers, _ = direct_renders
+    for sid, vol_name, tf_name, view, k, ert, w, h in SCENES:
+        base = renderers[vol_name]
+        tf = scenes.transfer_function(base.volume, tf_name)
+        cam = scenes.camera(base.volume, view, w, h)
+        frames = {}
+        for tile in (2, 4, 8):
+            r = tc.Renderer(base.volume, k=max(k, 3), ert=ert, step=0.5, cache=False, device=base.rt, tile_size=tile)
+            frames[tile] = r.render(tf, cam)
+            assert frames[tile].stats["tile_size"] == tile
+        assert frames[2].stats["compositions"] > 0
+        for tile in (4, 8):
+            assert frames[tile].stats["tiles"] < frames[2].stats["tiles"]          # fewer, shared lists
+            diff = float(np.abs(frames[tile].rgba.astype(np.float64) - frames[2].rgba).max())
+            record_error(f"determinism: list tiles of 4, 8 pixels vs 2 (tol {K_TOL:g})", diff, f"{sid}@{tile}")
+            assert diff <= K_TOL, f"{sid}: tile_size {tile} differs by {diff:.3g}"
+    for bad in (1, 3, 16, True, 2.0, None):
+        with pytest.raises(RenderOptionError, match="tile_size"):
+            tc.Renderer(base.volume, cache=False, device=base.rt, tile_size=bad)
+
+
 LANE_CASES = [  # (volume, subcube, TF, view, k, options): every density type, both subcube sizes, inside views
     ("shell", 4, "1d", "z45_a102_close", 5, {}),
     ("aniso", 8, "gradient_band", "inside", 70, {}),

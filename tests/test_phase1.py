@@ -6,7 +6,7 @@ import pytest
 
 import tilecast as tc
 from tilecast.classification import Classification
-from tilecast.phase1 import TILE, build_tile_lists
+from tilecast.phase1 import DEFAULT_TILE, TILE_SIZES, build_tile_lists
 from tilecast.preprocess import build_index
 from tilecast.transfer import TransferFunction
 
@@ -110,9 +110,9 @@ def block_ids(lists, cand_index):
     return out
 
 
-def check_structure(lists, cam, k, cls):
-    tiles_x, tiles_y = -(-cam.width // 2), -(-cam.height // 2)
-    assert TILE == 2
+def check_structure(lists, cam, k, cls, tile):
+    tiles_x, tiles_y = -(-cam.width // tile), -(-cam.height // tile)
+    assert DEFAULT_TILE == 2 and lists.tile == tile
     assert (lists.tiles_x, lists.tiles_y) == (tiles_x, tiles_y)
     off = lists.offsets
     assert off.shape == (tiles_x * tiles_y + 1,)
@@ -135,9 +135,10 @@ def check_structure(lists, cam, k, cls):
     return ids
 
 
+@pytest.mark.parametrize("tile", [DEFAULT_TILE, 8])
 @pytest.mark.parametrize("tf_kind", ["mixed", "diffuse", "all"])
 @pytest.mark.parametrize("cam_name", list(cameras(VOLUME)))
-def test_tile_lists_against_brute_force(index, tf_kind, cam_name):
+def test_tile_lists_against_brute_force(index, tf_kind, cam_name, tile):
     cls = classification(index, tf_kind)
     cam = cameras(VOLUME)[cam_name]
     cand = cls.blocks
@@ -153,13 +154,13 @@ def test_tile_lists_against_brute_force(index, tf_kind, cam_name):
     proper = t1 > entry + tol                                   # (pixels, candidates)
     w, h = cam.width, cam.height
     py, px = np.divmod(np.arange(w * h), w)
-    tile_of_pixel = (py // 2) * (-(-w // 2)) + px // 2
+    tile_of_pixel = (py // tile) * (-(-w // tile)) + px // tile
 
     unbounded = None
     n_full = n_hits_checked = n_order_pairs = 0
     for k in (1000, 3, 1):
-        lists = build_tile_lists(cls, cam, k)
-        ids = check_structure(lists, cam, k, cls)
+        lists = build_tile_lists(cls, cam, k, tile=tile)
+        ids = check_structure(lists, cam, k, cls, tile)
         if k == 1000:
             unbounded = ids
         else:

@@ -90,7 +90,7 @@ def cmd_render(args):
                             fov=args.fov)
     renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
                         device=args.device, cache=not args.no_cache, blend=args.blend, progress=_progress(args),
-                        block_size=args.block_size, lanes=args.lanes,
+                        block_size=args.block_size, lanes=args.lanes, tile_size=args.tile_size,
                         shading=_shading_arg(args.shading), jitter=args.jitter, preintegrated=args.preintegrated)
     if tf is None:
         if args.blend != "composite" and not args.auto_tf:
@@ -198,6 +198,9 @@ def build_parser():
     r.add_argument("--block-size", type=int, default=None,
                    help="side in cells of the smallest block Phase I lists: the subcube size times a power "
                         "of two (default: chosen per transfer function; the image is the same)")
+    r.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
+                   help="pixels per side of the screen tiles that get one Phase I block list: 2 (the paper's, "
+                        "default) or 4, 8 (less Phase I work; the image is the same)")
     r.add_argument("--lanes", type=int, choices=(1, 8), default=None,
                    help="samples of a ray per vector step: 8 (CPU SIMD) or 1 (default: chosen by device type; "
                         "the image is the same)")

@@ -17,7 +17,13 @@ import numpy as np
 
 from .layouts import BLOCK_DTYPE
 
-TILE = 2                 # pixels per list tile side
+# Pixels per list tile side. The paper lists blocks per 2x2 tile ("2x2 in our implementation");
+# larger tiles share one list among more rays: far fewer (block, tile) pairs for Phase I to deal,
+# while each ray's box test skips the blocks it misses. Measured on bonsai 1024^2, 2 cores, k = 70,
+# three views (Phase I / Phase II seconds for tiles of 2, 4, 8 pixels): far 0.117 / 0.034 / 0.015
+# and 0.58 / 0.54 / 0.51; close 0.33 / 0.10 / 0.03 and 1.71 / 1.75 / 1.71.
+DEFAULT_TILE = 2
+TILE_SIZES = (2, 4, 8)   # powers of two dividing the kernel's fine tile
 # Threads of Phase I (screen bands), one per core: on this 2-core machine, quiet, two bands took
 # 0.63-0.91x the time of one for bonsai 512^2-1024^2 far/close (the heavier the frame, the larger
 # the gain); numpy releases the GIL in the sorts, repeats and arithmetic that dominate.
@@ -42,9 +48,9 @@ def front_to_back_keys(blocks, depth, subcube, eye_cells):
     return key
 
 
-def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y):
-    """Inclusive tile rectangles (tx0, ty0, tx1, ty1) covered by each box's projection; -1 rows for
-    boxes off screen. A box reaching behind the eye plane covers the whole screen."""
+def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y, tile=DEFAULT_TILE):
+    """Inclusive rectangles (tx0, ty0, tx1, ty1) of tile x tile pixel tiles covered by each box's
+    projection; -1 rows for boxes off screen. A box reaching behind the eye plane covers the whole screen."""
     n = lo_world.shape[0]
     corners = np.empty((n, 8, 3))
     for c in range(8):
@@ -65,7 +71,7 @@ def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y):
     i1 = np.where(straddles, w - 1, np.clip(i1, -1, w - 1))
     j1 = np.where(straddles, h - 1, np.clip(j1, -1, h - 1))
     visible = ~behind & (i1 >= i0) & (j1 >= j0)
-    rect = np.stack([i0 // TILE, j0 // TILE, i1 // TILE, j1 // TILE], axis=1).astype(np.int64)
+    rect = np.stack([i0 // tile, j0 // tile, i1 // tile, j1 // tile], axis=1).astype(np.int64)
     rect[~visible] = -1
     return rect
 
@@ -73,9 +79,9 @@ def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y):
 class TileLists:
     """CSR lists: tile t holds blocks entries[offsets[t]:offsets[t+1]] (ids into `blocks`)."""
 
-    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped):
+    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped, tile=DEFAULT_TILE):
         self.offsets, self.entries, self.blocks = offsets, entries, blocks
-        self.tiles_x, self.tiles_y, self.k = tiles_x, tiles_y, k
+        self.tiles_x, self.tiles_y, self.k, self.tile = tiles_x, tiles_y, k, tile
         self.skipped_blocks = skipped
 
     def counts(self):
@@ -150,46 +156,46 @@ def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
 #   RMI-like 1024^3 far: 0.555 / 0.133 / 0.066 and 1.02 / 0.98 / 1.05; close: best at 32^3 (Phase II
 #   2.07 s against 2.27 at 64^3, as the ESL efficiency falls from 70 % to 64 %).
 # So: the finest level with at most AUTO_BLOCKS non-transparent nodes, made coarser while the blocks
-# would cover more than AUTO_PAIRS_PER_TILE tiles per screen tile on average (close views).
+# would cover more than AUTO_PAIRS_PER_TILE tiles per 2x2 pixels on average (close views).
 AUTO_BLOCKS = 2048
 AUTO_PAIRS_PER_TILE = 10
 
 
-def choose_block_levels(classification, camera):
+def choose_block_levels(classification, camera, tile=DEFAULT_TILE):
     """Levels above the subcubes where Phase I's BONO walk stops, for this classification and view."""
     counts = classification.block_counts()
     depth = len(counts) - 1
     levels = next((j for j in range(depth + 1) if counts[depth - j] <= AUTO_BLOCKS), depth)
     spacing_xyz = np.array(classification.index.spacing[::-1])
-    tiles_x, tiles_y = -(-camera.width // TILE), -(-camera.height // TILE)
+    tiles_x, tiles_y = -(-camera.width // tile), -(-camera.height // tile)
     while levels < depth:
         blocks = classification.blocks_above(levels)
-        rect = tile_rects(camera, blocks["lo"] * spacing_xyz, blocks["hi"] * spacing_xyz, tiles_x, tiles_y)
+        rect = tile_rects(camera, blocks["lo"] * spacing_xyz, blocks["hi"] * spacing_xyz, tiles_x, tiles_y, tile)
         rect = rect[rect[:, 0] >= 0]
         pairs = int(((rect[:, 2] - rect[:, 0] + 1) * (rect[:, 3] - rect[:, 1] + 1)).sum())
-        if pairs <= AUTO_PAIRS_PER_TILE * tiles_x * tiles_y:
+        if pairs <= AUTO_PAIRS_PER_TILE * (tile // 2) ** 2 * tiles_x * tiles_y:
             break
         levels += 1
     return levels
 
 
-def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks=None):
-    """Tile lists for one view. The screen is cut into one band of tile rows per thread (the
-    paper's static partition of Phase I); numpy releases the GIL in the heavy loops.
+def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks=None, tile=DEFAULT_TILE):
+    """Lists of tile x tile pixel tiles for one view. The screen is cut into one band of tile rows
+    per thread (the paper's static partition of Phase I); numpy releases the GIL in the heavy loops.
     blocks: the candidate blocks (default classification.blocks, the walk down to subcubes)."""
     index = classification.index
-    tiles_x = -(-camera.width // TILE)
-    tiles_y = -(-camera.height // TILE)
+    tiles_x = -(-camera.width // tile)
+    tiles_y = -(-camera.height // tile)
     n_tiles = tiles_x * tiles_y
     cand = classification.blocks if blocks is None else blocks
     if k == 0 or cand["level"].size == 0:
         return TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
-                         tiles_x, tiles_y, k, 0)
+                         tiles_x, tiles_y, k, 0, tile)
     spacing_xyz = np.array(index.spacing[::-1])
     eye_cells = camera.eye / spacing_xyz
     order = np.argsort(front_to_back_keys(cand, index.depth, index.subcube, eye_cells), kind="stable")
     lo, hi = cand["lo"][order], cand["hi"][order]
-    rect = tile_rects(camera, lo * spacing_xyz, hi * spacing_xyz, tiles_x, tiles_y)
+    rect = tile_rects(camera, lo * spacing_xyz, hi * spacing_xyz, tiles_x, tiles_y, tile)
     on_screen = rect[:, 0] >= 0
     order, lo, hi, rect = order[on_screen], lo[on_screen], hi[on_screen], rect[on_screen]
 
@@ -208,10 +214,11 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     offsets = np.zeros(n_tiles + 1, np.int32)
     offsets[1:] = np.cumsum(counts)
     if not kept:
-        return TileLists(offsets, np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE), tiles_x, tiles_y, k, skipped)
+        return TileLists(offsets, np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE), tiles_x, tiles_y, k, skipped,
+                         tile)
     entries = np.empty(int(offsets[-1]), np.int64)
-    for tile, rank, blk in kept:                                 # a few chunks per band, not tiles
-        entries[offsets[tile] + rank] = blk
+    for tile_ids, rank, blk in kept:                             # a few chunks per band, not tiles
+        entries[offsets[tile_ids] + rank] = blk
     # Compact block table holding only listed blocks; ids stay in front-to-back order.
     used = np.zeros(order.size, bool)
     used[entries] = True
@@ -222,4 +229,4 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     src = order[src_rows]
     table["kind"] = cand["kind"][src]
     table["weight"] = np.minimum(cand["weight"][src], np.iinfo(np.int32).max)
-    return TileLists(offsets, remap[entries].astype(np.int32), table, tiles_x, tiles_y, k, skipped)
+    return TileLists(offsets, remap[entries].astype(np.int32), table, tiles_x, tiles_y, k, skipped, tile)

@@ -11,7 +11,7 @@ from .classification import Classification
 from .errors import RenderOptionError, TilecastError
 from .frame import Frame
 from .layouts import COUNTER_FIELDS, FRAME_DTYPE
-from .phase1 import TILE, build_tile_lists, choose_block_levels
+from .phase1 import DEFAULT_TILE, TILE_SIZES, build_tile_lists, choose_block_levels
 from .preintegration import preintegrated_table
 from .preprocess import DEFAULT_SUBCUBE, build_index
 from .tasks import geometric_tasks, zorder_tiles
@@ -80,6 +80,9 @@ class Renderer:
     block_size: side in cells of the smallest block Phase I lists: the subcube size (the paper's
     walk down to subcubes) times a power of two, or None to choose per transfer function
     (phase1.choose_block_levels); the image does not depend on it, only the split of work between the phases;
+    tile_size: side in pixels of the screen tiles that Phase I gives one block list each: 2 (the
+    paper's), 4 or 8 (one list per kernel work-group tile: far fewer block x tile pairs to deal, the
+    same image);
     lanes: samples of a ray marched at once in vector lanes: 8 (explicit SIMD, for CPU devices, where
     PoCL does not vectorise per-ray loops), 1 (one sample per step, for GPUs), or None to choose by
     the device type; the image does not depend on it;
@@ -87,7 +90,7 @@ class Renderer:
 
     def __init__(self, volume, k=70, subcube=DEFAULT_SUBCUBE, step=0.5, ert=0.99, epsilon=0.0, device=None,
                  cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False,
-                 block_size=None, lanes=None, progress=None):
+                 block_size=None, tile_size=DEFAULT_TILE, lanes=None, progress=None):
         self.k = _check_int("k", k, 0)
         self.step = _check_positive("step", step)
         self.ert = float(ert)
@@ -129,6 +132,9 @@ class Renderer:
             # density min/max per subcube, for the intensity projections' leaps
             "subcube_range": self.rt.to_device(idx.bono_levels[-1][..., :2].astype(np.float32)),
         }
+        if isinstance(tile_size, bool) or not isinstance(tile_size, (int, np.integer)) or tile_size not in TILE_SIZES:
+            raise RenderOptionError(f"tile_size must be one of {TILE_SIZES} (pixels), got {tile_size!r}")
+        self.tile_size = int(tile_size)
         self._tf_cache = (None, None)
         self.work_groups = self.rt.compute_units
         if lanes is None:
@@ -143,7 +149,7 @@ class Renderer:
                    "DENSITY_T": _C_TYPES[str(self.index.dtype)], "GRAD_T": "ushort", "FINE": FINE,
                    "BLEND": BLEND_MODES[self.blend], "SHADING": int(self.shading is not None),
                    "JITTER": int(self.jitter is not None), "PREINT": int(self.preintegrated),
-                   "LANES": self.lanes}
+                   "LANES": self.lanes, "LOG2_TILE": self.tile_size.bit_length() - 1}
         return self.rt.kernel("render.cl", "render", defines)
 
     def classification(self, tf):
@@ -178,8 +184,8 @@ class Renderer:
         if self.block_size is not None:
             levels = (self.block_size // self.index.subcube).bit_length() - 1
         else:
-            levels = choose_block_levels(cls, camera) if k else 0
-        lists = build_tile_lists(cls, camera, k, blocks=cls.blocks_above(levels))
+            levels = choose_block_levels(cls, camera, self.tile_size) if k else 0
+        lists = build_tile_lists(cls, camera, k, blocks=cls.blocks_above(levels), tile=self.tile_size)
 
         fine_x, fine_y = -(-w // FINE), -(-h // FINE)
         ztiles = zorder_tiles(fine_x, fine_y)
@@ -212,6 +218,7 @@ class Renderer:
                             t_phase1 - t_start)
         stats["block_size"] = self.index.subcube << levels
         stats["lanes"] = self.lanes
+        stats["tile_size"] = self.tile_size
         return Frame(image, stats)
 
     def _frame_params(self, tf, camera, lists, fine_x, fine_y, n_tasks, k):
@@ -310,7 +317,7 @@ def check_launch_inputs(index, cls, lists, ztiles, tasks):
 def _fine_tile_weights(lists, fine_x, fine_y):
     """Per fine tile: summed block weights over its 2x2 tiles' lists, plus one per tile so that empty
     regions (every list empty, or k = 0) still weigh the cost of their rays."""
-    per = FINE // TILE
+    per = FINE // lists.tile
     w = lists.tile_weights().reshape(lists.tiles_y, lists.tiles_x) + 1
     padded = np.zeros((fine_y * per, fine_x * per), np.int64)
     padded[:w.shape[0], :w.shape[1]] = w
