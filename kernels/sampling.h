@@ -371,6 +371,34 @@ LANE_HELPER float8 lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01
     return e + fz * (f - e);
 }
 
+// cell_of_sample for samples i..i+7: each lane's cell in the subcube and position in the cell.
+typedef struct {
+    int8 i, x, y, z;
+    float8 fx, fy, fz;
+} LaneCells;
+
+LANE_HELPER LaneCells lane_cells(Ray* r, SubcubeBox box, int i, float delta)
+{
+    const float fnx = (float)box.nx, fny = (float)box.ny, fnz = (float)box.nz;
+    LaneCells c;
+    c.i = (int8)(i, i + 1, i + 2, i + 3, i + 4, i + 5, i + 6, i + 7);
+    float8 t = (TO_FLOAT8(c.i) + JIT(r)) * delta;
+    float8 qx = r->ox + t * r->dx - box.lx, qy = r->oy + t * r->dy - box.ly, qz = r->oz + t * r->dz - box.lz;
+    qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
+    qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
+    qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
+    c.x = TO_INT8(qx);
+    c.y = TO_INT8(qy);
+    c.z = TO_INT8(qz);
+    c.x = c.x > box.nx - 1 ? box.nx - 1 : c.x;
+    c.y = c.y > box.ny - 1 ? box.ny - 1 : c.y;
+    c.z = c.z > box.nz - 1 ? box.nz - 1 : c.z;
+    c.fx = qx - TO_FLOAT8(c.x);
+    c.fy = qy - TO_FLOAT8(c.y);
+    c.fz = qz - TO_FLOAT8(c.z);
+    return c;
+}
+
 // march_subcube's loop for a brick, eight samples per step, with the same arithmetic per sample
 // as the one-sample loop and compositing in sample order: the image and the counters are the same.
 inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const DENSITY_T* D0,
@@ -379,25 +407,15 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
 {
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     const uint mask_lo = (uint)mask, mask_hi = (uint)(mask >> 32);
-    const float fnx = (float)box.nx, fny = (float)box.ny, fnz = (float)box.nz;
     const float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
     // The colour lives in registers for the march (the Ray is in memory: march_subcube is not inlined).
     float cr = r->cr, cg = r->cg, cb = r->cb, ca = r->ca;
     uint comp = 0, trav = 0;
     int opaque = 0;
     for (int i = ia; i <= ib && !opaque; i += 8) {
-        const int8 ii = (int8)(i, i + 1, i + 2, i + 3, i + 4, i + 5, i + 6, i + 7);
-        // cell_of_sample, per lane
-        float8 t = (TO_FLOAT8(ii) + JIT(r)) * delta;
-        float8 qx = r->ox + t * r->dx - box.lx, qy = r->oy + t * r->dy - box.ly, qz = r->oz + t * r->dz - box.lz;
-        qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
-        qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
-        qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
-        int8 x = TO_INT8(qx), y = TO_INT8(qy), z = TO_INT8(qz);
-        x = x > box.nx - 1 ? box.nx - 1 : x;
-        y = y > box.ny - 1 ? box.ny - 1 : y;
-        z = z > box.nz - 1 ? box.nz - 1 : z;
-        float8 fx = qx - TO_FLOAT8(x), fy = qy - TO_FLOAT8(y), fz = qz - TO_FLOAT8(z);
+        const LaneCells c = lane_cells(r, box, i, delta);
+        const int8 ii = c.i, x = c.x, y = c.y, z = c.z;
+        const float8 fx = c.fx, fy = c.fy, fz = c.fz;
         // Leaf-mask test; lanes past ib never composite.
         int8 leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
         uint8 word = leaf < 32 ? (uint8)mask_lo : (uint8)mask_hi;
@@ -475,6 +493,39 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
     r->comp += comp;
     r->trav += trav;
     return opaque;
+}
+
+// project_subcube's loop for a brick, eight samples per step. The sequential loop keeps the first
+// sample that beats the extreme so far; per step that is the first lane holding the step's extreme,
+// when it beats the extreme so far, so the result is the same.
+inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T* D0, __global const GRAD_T* G0,
+                                int gather_safe, int ia, int ib, float delta, __constant FrameParams* fp)
+{
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    const float none = BLEND == 1 ? -INFINITY : INFINITY;
+    for (int i = ia; i <= ib; i += 8) {
+        const LaneCells c = lane_cells(r, box, i, delta);
+        const int8 o = (c.z * BRICK_SIDE + c.y) * BRICK_SIDE + c.x;
+        float8 d = lerp3_lanes(density_pairs(D0, o, 0, gather_safe), density_pairs(D0, o, Y, gather_safe),
+                               density_pairs(D0, o, Z, gather_safe), density_pairs(D0, o, Z + Y, gather_safe),
+                               c.fx, c.fy, c.fz);
+        d = c.i <= ib ? d : none;
+        r->comp += ib - i + 1 < 8 ? ib - i + 1 : 8;
+        float4 h = BLEND == 1 ? (d.lo > d.hi ? d.lo : d.hi) : (d.lo < d.hi ? d.lo : d.hi);
+        float2 q = BLEND == 1 ? (h.lo > h.hi ? h.lo : h.hi) : (h.lo < h.hi ? h.lo : h.hi);
+        float extreme = BLEND == 1 ? (q.x > q.y ? q.x : q.y) : (q.x < q.y ? q.x : q.y);
+        if (BLEND == 1 ? extreme > r->best_d : extreme < r->best_d) {
+            r->best_d = extreme;
+#define FIRST_EXTREME(s) \
+            if (d.s == extreme) { \
+                r->best_g = gradient_in_cell(G0 + o.s, c.fx.s, c.fy.s, c.fz.s, fp); \
+                continue; \
+            }
+            FIRST_EXTREME(s0) FIRST_EXTREME(s1) FIRST_EXTREME(s2) FIRST_EXTREME(s3)
+            FIRST_EXTREME(s4) FIRST_EXTREME(s5) FIRST_EXTREME(s6) FIRST_EXTREME(s7)
+#undef FIRST_EXTREME
+        }
+    }
 }
 #endif
 
@@ -623,6 +674,10 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
+#if LANES == 8
+    project_brick_lanes(r, box, D0, G0, sizeof(DENSITY_T) > 1 || brick != fp->last_brick, ia, ib, delta, fp);
+    return;
+#endif
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {
         int cx, cy, cz;

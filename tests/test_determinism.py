@@ -262,6 +262,9 @@ LANE_CASES = [  # (volume, subcube, TF, view, k, options): every density type, b
     ("aniso", 4, "1d", "z45_a12_close", 5, {"shading": True}),
     ("ml41", 8, "gradient_band", "inside", 70, {"shading": {"specular": 0.6, "shininess": 7.0}}),
     ("tooth", 8, "1d", "z15_a102_close", 70, {"shading": True, "jitter": 11}),
+    ("headsq", 8, "gradient_band", "z45_a102_close", 0, {"blend": "mip"}),
+    ("odd", 4, "1d", "inside", 0, {"blend": "minip", "jitter": 5}),
+    ("bonsai4", 8, "1d", "z75_a12_far", 0, {"blend": "mip"}),
 ]
 
 
@@ -269,7 +272,8 @@ LANE_CASES = [  # (volume, subcube, TF, view, k, options): every density type, b
                          ids=[f"{c[0]}-B{c[1]}-{'-'.join(c[5]) or 'plain'}" for c in LANE_CASES])
 def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, options):
     """lanes=8 (eight samples per step in vector lanes, AVX2 gathers on x86) does per sample the
-    arithmetic of lanes=1 and composites in the same order: images and counters must be equal."""
+    arithmetic of lanes=1 and composites (or picks the first extreme) in the same order: images and
+    counters must be equal."""
     import scenes
     import tilecast as tc
     from conftest import device_spec
