@@ -563,6 +563,30 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
 #if LANES == 8 && !PREINT
     return march_brick_lanes(r, box, mask, D0, G0, sizeof(DENSITY_T) > 1 || brick != fp->last_brick, ia, ib,
                              delta, ert, fp, table);
+#elif LANES == 8
+    // Densities and gradients of 8 samples per step in the lanes; each segment then composites in
+    // order through pi_sample, as the one-sample loop below does.
+    {
+        const int gather_safe = sizeof(DENSITY_T) > 1 || brick != fp->last_brick;
+        const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+        for (int i = ia; i <= ib; i += 8) {
+            const LaneCells c = lane_cells(r, box, i, delta);
+            const int8 o = (c.z * BRICK_SIDE + c.y) * BRICK_SIDE + c.x;
+            const float8 d = lerp3_lanes(density_pairs(D0, o, 0, gather_safe), density_pairs(D0, o, Y, gather_safe),
+                                         density_pairs(D0, o, Z, gather_safe),
+                                         density_pairs(D0, o, Z + Y, gather_safe), c.fx, c.fy, c.fz);
+            const float8 g = lerp3_lanes(gradient_pairs(G0, o, 0), gradient_pairs(G0, o, Y),
+                                         gradient_pairs(G0, o, Z), gradient_pairs(G0, o, Z + Y), c.fx, c.fy, c.fz)
+                             * fp->gradient_unit;
+#define SEGMENT_LANE(n, s) \
+            if (i + n <= ib && pi_sample(r, i + n, d.s, g.s, delta, ert, fp, VOLUME_ARGS, table)) \
+                return 1;
+            SEGMENT_LANE(0, s0) SEGMENT_LANE(1, s1) SEGMENT_LANE(2, s2) SEGMENT_LANE(3, s3)
+            SEGMENT_LANE(4, s4) SEGMENT_LANE(5, s5) SEGMENT_LANE(6, s6) SEGMENT_LANE(7, s7)
+#undef SEGMENT_LANE
+        }
+        return 0;
+    }
 #endif
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     for (int i = ia; i <= ib; ++i) {

@@ -265,6 +265,8 @@ LANE_CASES = [  # (volume, subcube, TF, view, k, options): every density type, b
     ("headsq", 8, "gradient_band", "z45_a102_close", 0, {"blend": "mip"}),
     ("odd", 4, "1d", "inside", 0, {"blend": "minip", "jitter": 5}),
     ("bonsai4", 8, "1d", "z75_a12_far", 0, {"blend": "mip"}),
+    ("ml41", 4, "1d", "z45_a102_close", 5, {"preintegrated": True}),
+    ("tooth", 8, "gradient_band", "inside", 70, {"preintegrated": True, "jitter": 2}),
 ]
 
 
