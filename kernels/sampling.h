@@ -309,9 +309,8 @@ typedef struct {
 #define LANE_READS(P, o, k) (float8)((float)P[o.s0 + (k)], (float)P[o.s1 + (k)], (float)P[o.s2 + (k)], \
     (float)P[o.s3 + (k)], (float)P[o.s4 + (k)], (float)P[o.s5 + (k)], (float)P[o.s6 + (k)], (float)P[o.s7 + (k)])
 
-// Densities at vertex offsets o + row and o + row + 1 of a brick. A dword read at a one-byte
-// density reaches two bytes past the pair: `gather_safe` is 0 where that would leave the buffer
-// (the last brick), and element reads are used there.
+// Densities at vertex offsets o + row and o + row + 1 of a brick; element reads unless gather_safe
+// (GATHER_SAFE below).
 LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int row, int gather_safe)
 {
     CornerPairs p;
@@ -371,9 +370,10 @@ LANE_HELPER float8 lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01
     return e + fz * (f - e);
 }
 
-// cell_of_sample for samples i..i+7: each lane's cell in the subcube and position in the cell.
+// cell_of_sample for samples i..i+7: each lane's cell in the subcube, its first vertex in the brick
+// (o) and the position in the cell.
 typedef struct {
-    int8 i, x, y, z;
+    int8 i, x, y, z, o;
     float8 fx, fy, fz;
 } LaneCells;
 
@@ -396,7 +396,29 @@ LANE_HELPER LaneCells lane_cells(Ray* r, SubcubeBox box, int i, float delta)
     c.fx = qx - TO_FLOAT8(c.x);
     c.fy = qy - TO_FLOAT8(c.y);
     c.fz = qz - TO_FLOAT8(c.z);
+    c.o = (c.z * BRICK_SIDE + c.y) * BRICK_SIDE + c.x;
     return c;
+}
+
+// A dword read at a one-byte density reaches two bytes past the pair, off the end of the buffers in
+// the last brick; density_pairs reads elements there.
+#define GATHER_SAFE(brick, fp) (sizeof(DENSITY_T) > 1 || (brick) != (fp)->last_brick)
+
+// Trilinear density of each lane's sample.
+LANE_HELPER float8 lane_density(__global const DENSITY_T* D0, LaneCells c, int gather_safe)
+{
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    return lerp3_lanes(density_pairs(D0, c.o, 0, gather_safe), density_pairs(D0, c.o, Y, gather_safe),
+                       density_pairs(D0, c.o, Z, gather_safe), density_pairs(D0, c.o, Z + Y, gather_safe),
+                       c.fx, c.fy, c.fz);
+}
+
+// Gradient magnitude of each lane's sample, world units (gradient_in_cell per lane).
+LANE_HELPER float8 lane_gradient(__global const GRAD_T* G0, LaneCells c, __constant FrameParams* fp)
+{
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    return lerp3_lanes(gradient_pairs(G0, c.o, 0), gradient_pairs(G0, c.o, Y), gradient_pairs(G0, c.o, Z),
+                       gradient_pairs(G0, c.o, Z + Y), c.fx, c.fy, c.fz) * fp->gradient_unit;
 }
 
 // march_subcube's loop for a brick, eight samples per step, with the same arithmetic per sample
@@ -425,13 +447,11 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
             trav += ib - i + 1 < 8 ? ib - i + 1 : 8;
             continue;
         }
-        int8 o = (z * BRICK_SIDE + y) * BRICK_SIDE + x;
-        const CornerPairs c00 = density_pairs(D0, o, 0, gather_safe), c10 = density_pairs(D0, o, Y, gather_safe);
-        const CornerPairs c01 = density_pairs(D0, o, Z, gather_safe), c11 = density_pairs(D0, o, Z + Y, gather_safe);
+        // The corner pairs stay for shading, which differentiates the same trilinear reconstruction.
+        const CornerPairs c00 = density_pairs(D0, c.o, 0, gather_safe), c10 = density_pairs(D0, c.o, Y, gather_safe);
+        const CornerPairs c01 = density_pairs(D0, c.o, Z, gather_safe), c11 = density_pairs(D0, c.o, Z + Y, gather_safe);
         float8 d = lerp3_lanes(c00, c10, c01, c11, fx, fy, fz);
-        float8 g = lerp3_lanes(gradient_pairs(G0, o, 0), gradient_pairs(G0, o, Y),
-                               gradient_pairs(G0, o, Z), gradient_pairs(G0, o, Z + Y), fx, fy, fz)
-                   * fp->gradient_unit;
+        float8 g = lane_gradient(G0, c, fp);
         // tf_entry, per lane
         float8 xd = (d - fp->density_lo) * fp->density_scale;
         float8 xg = (g - fp->gradient_lo) * fp->gradient_scale;
@@ -501,14 +521,10 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
 inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T* D0, __global const GRAD_T* G0,
                                 int gather_safe, int ia, int ib, float delta, __constant FrameParams* fp)
 {
-    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     const float none = BLEND == 1 ? -INFINITY : INFINITY;
     for (int i = ia; i <= ib; i += 8) {
         const LaneCells c = lane_cells(r, box, i, delta);
-        const int8 o = (c.z * BRICK_SIDE + c.y) * BRICK_SIDE + c.x;
-        float8 d = lerp3_lanes(density_pairs(D0, o, 0, gather_safe), density_pairs(D0, o, Y, gather_safe),
-                               density_pairs(D0, o, Z, gather_safe), density_pairs(D0, o, Z + Y, gather_safe),
-                               c.fx, c.fy, c.fz);
+        float8 d = lane_density(D0, c, gather_safe);
         d = c.i <= ib ? d : none;
         r->comp += ib - i + 1 < 8 ? ib - i + 1 : 8;
         float4 h = BLEND == 1 ? (d.lo > d.hi ? d.lo : d.hi) : (d.lo < d.hi ? d.lo : d.hi);
@@ -518,7 +534,7 @@ inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T
             r->best_d = extreme;
 #define FIRST_EXTREME(s) \
             if (d.s == extreme) { \
-                r->best_g = gradient_in_cell(G0 + o.s, c.fx.s, c.fy.s, c.fz.s, fp); \
+                r->best_g = gradient_in_cell(G0 + c.o.s, c.fx.s, c.fy.s, c.fz.s, fp); \
                 continue; \
             }
             FIRST_EXTREME(s0) FIRST_EXTREME(s1) FIRST_EXTREME(s2) FIRST_EXTREME(s3)
@@ -561,23 +577,14 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
 #if LANES == 8 && !PREINT
-    return march_brick_lanes(r, box, mask, D0, G0, sizeof(DENSITY_T) > 1 || brick != fp->last_brick, ia, ib,
-                             delta, ert, fp, table);
+    return march_brick_lanes(r, box, mask, D0, G0, GATHER_SAFE(brick, fp), ia, ib, delta, ert, fp, table);
 #elif LANES == 8
     // Densities and gradients of 8 samples per step in the lanes; each segment then composites in
     // order through pi_sample, as the one-sample loop below does.
     {
-        const int gather_safe = sizeof(DENSITY_T) > 1 || brick != fp->last_brick;
-        const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
         for (int i = ia; i <= ib; i += 8) {
             const LaneCells c = lane_cells(r, box, i, delta);
-            const int8 o = (c.z * BRICK_SIDE + c.y) * BRICK_SIDE + c.x;
-            const float8 d = lerp3_lanes(density_pairs(D0, o, 0, gather_safe), density_pairs(D0, o, Y, gather_safe),
-                                         density_pairs(D0, o, Z, gather_safe),
-                                         density_pairs(D0, o, Z + Y, gather_safe), c.fx, c.fy, c.fz);
-            const float8 g = lerp3_lanes(gradient_pairs(G0, o, 0), gradient_pairs(G0, o, Y),
-                                         gradient_pairs(G0, o, Z), gradient_pairs(G0, o, Z + Y), c.fx, c.fy, c.fz)
-                             * fp->gradient_unit;
+            const float8 d = lane_density(D0, c, GATHER_SAFE(brick, fp)), g = lane_gradient(G0, c, fp);
 #define SEGMENT_LANE(n, s) \
             if (i + n <= ib && pi_sample(r, i + n, d.s, g.s, delta, ert, fp, VOLUME_ARGS, table)) \
                 return 1;
@@ -699,7 +706,7 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
 #if LANES == 8
-    project_brick_lanes(r, box, D0, G0, sizeof(DENSITY_T) > 1 || brick != fp->last_brick, ia, ib, delta, fp);
+    project_brick_lanes(r, box, D0, G0, GATHER_SAFE(brick, fp), ia, ib, delta, fp);
     return;
 #endif
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;

@@ -92,6 +92,10 @@ class Renderer:
                  cache=True, cache_dir=None, blend="composite", shading=None, jitter=None, preintegrated=False,
                  block_size=None, tile_size=DEFAULT_TILE, lanes=None, progress=None):
         self.k = _check_int("k", k, 0)
+        # Checked before preprocessing, which can take minutes.
+        self.tile_size = _check_choice("tile_size", tile_size, TILE_SIZES)
+        if lanes is not None:
+            lanes = _check_choice("lanes", lanes, (1, LANES_CPU), "or None")
         self.step = _check_positive("step", step)
         self.ert = float(ert)
         if not 0.0 < self.ert <= 1.0:
@@ -132,16 +136,9 @@ class Renderer:
             # density min/max per subcube, for the intensity projections' leaps
             "subcube_range": self.rt.to_device(idx.bono_levels[-1][..., :2].astype(np.float32)),
         }
-        if isinstance(tile_size, bool) or not isinstance(tile_size, (int, np.integer)) or tile_size not in TILE_SIZES:
-            raise RenderOptionError(f"tile_size must be one of {TILE_SIZES} (pixels), got {tile_size!r}")
-        self.tile_size = int(tile_size)
         self._tf_cache = (None, None)
         self.work_groups = self.rt.compute_units
-        if lanes is None:
-            lanes = LANES_CPU if self.rt.is_cpu else 1
-        if isinstance(lanes, bool) or not isinstance(lanes, (int, np.integer)) or lanes not in (1, LANES_CPU):
-            raise RenderOptionError(f"lanes must be 1, {LANES_CPU} or None, got {lanes!r}")
-        self.lanes = int(lanes)
+        self.lanes = (LANES_CPU if self.rt.is_cpu else 1) if lanes is None else lanes
 
     def _kernel(self):
         """The Phase II kernel built for this volume and the current blend/shading/jitter options."""
@@ -315,7 +312,7 @@ def check_launch_inputs(index, cls, lists, ztiles, tasks):
 
 
 def _fine_tile_weights(lists, fine_x, fine_y):
-    """Per fine tile: summed block weights over its 2x2 tiles' lists, plus one per tile so that empty
+    """Per fine tile: summed block weights over its list tiles' lists, plus one per tile so that empty
     regions (every list empty, or k = 0) still weigh the cost of their rays."""
     per = FINE // lists.tile
     w = lists.tile_weights().reshape(lists.tiles_y, lists.tiles_x) + 1
@@ -327,6 +324,13 @@ def _fine_tile_weights(lists, fine_x, fine_y):
 def _check_int(name, v, lo):
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
         raise RenderOptionError(f"{name} must be an integer >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _check_choice(name, v, choices, also=""):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v not in choices:
+        raise RenderOptionError(f"{name} must be one of {', '.join(map(str, choices))}{' ' + also if also else ''}, "
+                                f"got {v!r}")
     return int(v)
 
 
