@@ -306,6 +306,26 @@ typedef struct {
 #define GATHER_DWORDS(p, off) __builtin_ia32_gatherd_d256((int8)0, (const int*)(ulong)(p), (off), (int8)(-1), 1)
 #endif
 
+// Lane masks as bits (lane n -> bit n), the number of bits set and the lowest one: x86 instructions
+// where built for AVX2, bit arithmetic on 8-bit masks elsewhere (Oclgrind lacks the LLVM intrinsics
+// that __builtin_popcount and __builtin_ctz become).
+#if defined(__AVX2__)
+#define LANE_BITS(m) ((uint)__builtin_ia32_movmskps256(as_float8(m)))
+#define POPCOUNT(b) ((uint)__builtin_popcount(b))
+#define CTZ(b) __builtin_ctz(b)
+#else
+#define LANE_BITS(m) ((uint)(((m).s0 & 1) | ((m).s1 & 2) | ((m).s2 & 4) | ((m).s3 & 8) | ((m).s4 & 16) | \
+                             ((m).s5 & 32) | ((m).s6 & 64) | ((m).s7 & 128)))
+inline uint popcount8(uint b)
+{
+    b = b - ((b >> 1) & 0x55u);
+    b = (b & 0x33u) + ((b >> 2) & 0x33u);
+    return (b + (b >> 4)) & 0x0fu;
+}
+#define POPCOUNT(b) popcount8(b)
+#define CTZ(b) ((int)popcount8(((b) & (0u - (b))) - 1u))
+#endif
+
 #define LANE_READS(P, o, k) (float8)((float)P[o.s0 + (k)], (float)P[o.s1 + (k)], (float)P[o.s2 + (k)], \
     (float)P[o.s3 + (k)], (float)P[o.s4 + (k)], (float)P[o.s5 + (k)], (float)P[o.s6 + (k)], (float)P[o.s7 + (k)])
 
@@ -442,9 +462,9 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
         int8 leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
         uint8 word = leaf < 32 ? (uint8)mask_lo : (uint8)mask_hi;
         int8 hit = ((word >> TO_UINT8(leaf & 31)) & 1u) != 0u;
-        hit &= ii <= ib;
-        if (!(hit.s0 | hit.s1 | hit.s2 | hit.s3 | hit.s4 | hit.s5 | hit.s6 | hit.s7)) {
-            trav += ib - i + 1 < 8 ? ib - i + 1 : 8;
+        const uint in_range = LANE_BITS(ii <= ib), live = LANE_BITS(hit) & in_range;
+        if (!live) {
+            trav += POPCOUNT(in_range);
             continue;
         }
         // The corner pairs stay for shading, which differentiates the same trilinear reconstruction.
@@ -473,37 +493,43 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
         float8 ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / SQRT8(gg);
         ndl = ndl < 0.0f ? -ndl : ndl;
         ndl = gg > 1e-20f ? ndl : 1.0f;
-        const float8 lit = fp->ambient + fp->diffuse * ndl;
         const float n_ = fp->shininess;
-        const float8 spec_weight = fp->specular * (ndl / (n_ - n_ * ndl + ndl));
-#define SHADE(s) \
-                float spec = spec_weight.s * e[3]; \
-                cr += w * (e[0] * lit.s + spec); \
-                cg += w * (e[1] * lit.s + spec); \
-                cb += w * (e[2] * lit.s + spec);
+        union { float8 v; float a[8]; } lit_lane, spec_lane;
+        lit_lane.v = fp->ambient + fp->diffuse * ndl;
+        spec_lane.v = fp->specular * (ndl / (n_ - n_ * ndl + ndl));
+#define SHADE(n) \
+            float spec = spec_lane.a[n] * e[3]; \
+            cr += w * (e[0] * lit_lane.a[n] + spec); \
+            cg += w * (e[1] * lit_lane.a[n] + spec); \
+            cb += w * (e[2] * lit_lane.a[n] + spec);
 #else
-#define SHADE(s) \
-                cr += w * e[0]; \
-                cg += w * e[1]; \
-                cb += w * e[2];
+#define SHADE(n) \
+            cr += w * e[0]; \
+            cg += w * e[1]; \
+            cb += w * e[2];
 #endif
-        // Front to back, one lane after the other (the opacity of each sample weighs the next).
-#define COMPOSITE_LANE(n, s) \
-        if (!opaque && i + n <= ib) { \
-            if (hit.s) { \
-                __global const float* e = table + entry.s; \
-                float w = 1.0f - ca; \
-                SHADE(s) \
-                ca += w * e[3]; \
-                comp++; \
-                opaque = ca >= ert; \
-            } else { \
-                trav++; \
-            } \
+        // Front to back over the live lanes, in lane order (the opacity of each sample weighs the
+        // next). Lanes in range that miss the leaf mask are traversal steps, up to the lane where the
+        // ray turns opaque; lanes after it are not counted, as in the one-sample loop. Walking the set
+        // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
+        union { int8 v; int a[8]; } entry_lane;
+        entry_lane.v = entry;
+        uint todo = live, counted = in_range;
+        while (todo) {
+            const int n = CTZ(todo);
+            todo &= todo - 1;
+            __global const float* e = table + entry_lane.a[n];
+            float w = 1.0f - ca;
+            SHADE(n)
+            ca += w * e[3];
+            comp++;
+            if (ca >= ert) {
+                opaque = 1;
+                counted &= (2u << n) - 1u;
+                break;
+            }
         }
-        COMPOSITE_LANE(0, s0) COMPOSITE_LANE(1, s1) COMPOSITE_LANE(2, s2) COMPOSITE_LANE(3, s3)
-        COMPOSITE_LANE(4, s4) COMPOSITE_LANE(5, s5) COMPOSITE_LANE(6, s6) COMPOSITE_LANE(7, s7)
-#undef COMPOSITE_LANE
+        trav += POPCOUNT(counted & ~live);
 #undef SHADE
     }
     r->cr = cr;

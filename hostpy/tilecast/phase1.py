@@ -20,8 +20,9 @@ from .layouts import BLOCK_DTYPE
 # Pixels per list tile side. The paper lists blocks per 2x2 tile ("2x2 in our implementation");
 # larger tiles share one list among more rays: far fewer (block, tile) pairs for Phase I to deal,
 # while each ray's box test skips the blocks it misses. Measured on bonsai 1024^2, 2 cores, k = 70,
-# three views (Phase I / Phase II seconds for tiles of 2, 4, 8 pixels): far 0.117 / 0.034 / 0.015
-# and 0.58 / 0.54 / 0.51; close 0.33 / 0.10 / 0.03 and 1.71 / 1.75 / 1.71.
+# three views (Phase II seconds for tiles of 2, 4, 8 pixels): far 0.58 / 0.54 / 0.51, close 1.71 /
+# 1.75 / 1.71. Phase I (build_tile_lists, six views): far 0.033 / 0.014 / 0.007 s, close 0.053 /
+# 0.031 / 0.011 s.
 DEFAULT_TILE = 2
 TILE_SIZES = (2, 4, 8)   # powers of two dividing the kernel's fine tile
 # Threads of Phase I (screen bands), one per core: on this 2-core machine, quiet, two bands took
@@ -79,28 +80,64 @@ def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y, tile=DEFAULT_TILE):
 class TileLists:
     """CSR lists: tile t holds blocks entries[offsets[t]:offsets[t+1]] (ids into `blocks`)."""
 
-    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped, tile=DEFAULT_TILE):
+    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped, tile=DEFAULT_TILE, weights=None):
         self.offsets, self.entries, self.blocks = offsets, entries, blocks
         self.tiles_x, self.tiles_y, self.k, self.tile = tiles_x, tiles_y, k, tile
         self.skipped_blocks = skipped
+        self._weights = weights
 
     def counts(self):
         return np.diff(self.offsets)
 
     def tile_weights(self):
-        """Summed weights of the blocks on each tile's list."""
-        # Each tile's entries are contiguous: differences of one running sum (np.add.at took 15-33 ms
-        # per 1024^2 frame, this about 3).
+        """Summed weights of the blocks on each tile's list (build_tile_lists sums them as it deals)."""
+        if self._weights is not None:
+            return self._weights
+        # Each tile's entries are contiguous: differences of one running sum.
         running = np.zeros(self.entries.size + 1, np.int64)
         np.cumsum(self.blocks["weight"][self.entries], out=running[1:])
         return running[self.offsets[1:]] - running[self.offsets[:-1]]
 
 
-def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
-    """Deal the ordered blocks (rows of rect, clipped to tile rows [ty0, ty1)) to the tiles of one
-    screen band. Returns the band's per-tile counts and chunks of (tile, rank in tile, block row)."""
+def _pairs_by_tile(rect, wid, area, ids, tiles_x):
+    """The (tile, block) pairs of rectangles rect (ids: their blocks, increasing), sorted by tile and
+    then by block."""
+    n_pairs = int(area.sum())
+    last_tile = rect[:, 3] * tiles_x + rect[:, 2]
+    id_bits = int(ids[-1]).bit_length()
+    # Sort keys tile << id_bits | block, in int32 when they fit (half the memory traffic of int64,
+    # and numpy's int32 sort is faster).
+    dtype = np.int32 if (int(last_tile.max()) + 1) << id_bits < 2**31 else np.int64
+    first = np.cumsum(area) - area               # each rectangle's first pair
+    # Tile ids as a running sum of steps: +1 along a row, a jump to the next row's start, and from
+    # one rectangle's last tile to the next one's first (no per-pair division or remainder).
+    step = np.ones(n_pairs, dtype)
+    hgt = area // wid
+    rows = int(hgt.sum())
+    if rows > hgt.size:
+        rect_of_row = np.repeat(np.arange(hgt.size), hgt)
+        row_in_rect = np.arange(rows) - np.repeat(np.cumsum(hgt) - hgt, hgt)
+        later = row_in_rect > 0
+        rr = rect_of_row[later]
+        step[first[rr] + row_in_rect[later] * wid[rr]] = tiles_x - wid[rr] + 1
+    first_tile = rect[:, 1] * tiles_x + rect[:, 0]
+    step[first] = first_tile - np.concatenate(([0], last_tile[:-1]))
+    tile = np.cumsum(step, dtype=dtype)
+    # A tile meets each block once, so the keys are distinct: the fast unstable sort then orders by
+    # tile and, within a tile, by block (front to back).
+    key = np.left_shift(tile, id_bits, out=tile)
+    key |= np.repeat(ids.astype(dtype), area)
+    key.sort()
+    return key >> id_bits, key & ((1 << id_bits) - 1)
+
+
+def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
+    """Deal the ordered blocks (rows of rect, with weights) clipped to tile rows [ty0, ty1) to the
+    tiles of one screen band. Returns the band's per-tile counts, chunks of (tile, rank in tile, block
+    row), the number of blocks skipped and the per-tile summed weights."""
     n_tiles = (ty1 - ty0) * tiles_x
     counts = np.zeros(n_tiles, np.int64)
+    tile_weight = np.zeros(n_tiles, np.int64)
     kept = []
     skipped = 0
     ids_all = np.flatnonzero((rect[:, 1] < ty1) & (rect[:, 3] >= ty0))
@@ -112,39 +149,45 @@ def _deal_band(rect, tiles_x, ty0, ty1, k, chunk):
     while start < ids_all.size:
         stop = min(start + chunk, ids_all.size)
         r = r_all[start:stop]
-        # Skip test: a block adds nothing when every tile of its rectangle is full.
-        full = (counts >= k).reshape(band_h, tiles_x)
-        sat = np.zeros((band_h + 1, tiles_x + 1), np.int64)
-        sat[1:, 1:] = full.cumsum(0).cumsum(1)
-        n_full = sat[r[:, 3] + 1, r[:, 2] + 1] - sat[r[:, 1], r[:, 2] + 1] - sat[r[:, 3] + 1, r[:, 0]] + sat[r[:, 1], r[:, 0]]
         wid, hgt = r[:, 2] - r[:, 0] + 1, r[:, 3] - r[:, 1] + 1
-        live = n_full < wid * hgt
+        if start == 0:
+            live = np.ones(r.shape[0], bool)        # no tile is full before the first chunk
+        else:
+            # Skip test: a block adds nothing when every tile of its rectangle is full.
+            full = (counts >= k).reshape(band_h, tiles_x)
+            sat = np.zeros((band_h + 1, tiles_x + 1), np.int64)
+            sat[1:, 1:] = full.cumsum(0).cumsum(1)
+            n_full = (sat[r[:, 3] + 1, r[:, 2] + 1] - sat[r[:, 1], r[:, 2] + 1] - sat[r[:, 3] + 1, r[:, 0]]
+                      + sat[r[:, 1], r[:, 0]])
+            live = n_full < wid * hgt
         skipped += int((~live).sum())
         ids = ids_all[start:stop][live]
         r, wid, area = r[live], wid[live], (wid * hgt)[live]
         if ids.size:
-            # (block, tile) pairs in block order, then grouped by tile keeping block order: a sort
-            # of tile << 32 | pair index (distinct keys, so the fast unstable sort is stable here).
-            pair_block = np.repeat(ids, area)
-            local = np.arange(pair_block.size) - np.repeat(np.cumsum(area) - area, area)
-            wrep = np.repeat(wid, area)
-            tile = (np.repeat(r[:, 1], area) + local // wrep) * tiles_x + np.repeat(r[:, 0], area) + local % wrep
-            key = (tile << 32) | np.arange(tile.size, dtype=np.int64)
-            key.sort()
-            tile = key >> 32
-            pair_block = pair_block[key & 0xFFFFFFFF]
+            tile, block = _pairs_by_tile(r, wid, area, ids, tiles_x)
+            # Runs of one tile, each in block order: a pair's rank is its place in its run after
+            # the entries that earlier chunks gave the tile.
             boundary = np.empty(tile.size, bool)
             boundary[0] = True
             np.not_equal(tile[1:], tile[:-1], out=boundary[1:])
             run_start = np.flatnonzero(boundary)
-            rank = np.arange(tile.size) - run_start[np.cumsum(boundary) - 1] + counts[tile]
-            ok = rank < k
-            tile, rank, pair_block = tile[ok], rank[ok], pair_block[ok]
-            counts += np.bincount(tile, minlength=n_tiles)
-            kept.append((tile + ty0 * tiles_x, rank, pair_block))
+            run_len = np.diff(np.append(run_start, tile.size))
+            run_tile = tile[run_start]
+            before = counts[run_tile]
+            rank = np.arange(tile.size) - np.repeat(run_start - before, run_len)
+            pair_weight = weight[block]
+            if int((run_len + before).max()) > k:
+                ok = rank < k
+                pair_weight[~ok] = 0
+                tile, rank, block = tile[ok], rank[ok], block[ok]
+            # (Per-tile sums here, over the runs, took a third of the time of a pass over the final
+            # entries, np.add.at a tenth.)
+            tile_weight[run_tile] += np.add.reduceat(pair_weight, run_start)
+            counts[run_tile] = np.minimum(before + run_len, k)
+            kept.append((tile + ty0 * tiles_x, rank, block))
         start = stop
         chunk *= 2
-    return counts, kept, skipped
+    return counts, kept, skipped, tile_weight
 
 
 # Which blocks Phase I lists. Its cost grows with blocks x the tiles each covers, while the kernel's
@@ -198,27 +241,33 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     rect = tile_rects(camera, lo * spacing_xyz, hi * spacing_xyz, tiles_x, tiles_y, tile)
     on_screen = rect[:, 0] >= 0
     order, lo, hi, rect = order[on_screen], lo[on_screen], hi[on_screen], rect[on_screen]
+    weight = np.minimum(cand["weight"][order], np.iinfo(np.int32).max).astype(np.int64)
 
     threads = threads or PHASE1_THREADS
     bands = np.unique(np.linspace(0, tiles_y, min(threads, tiles_y) + 1).astype(int))
-    jobs = [(rect, tiles_x, int(a), int(b), k, chunk) for a, b in zip(bands[:-1], bands[1:])]
+    jobs = [(rect, weight, tiles_x, int(a), int(b), k, chunk) for a, b in zip(bands[:-1], bands[1:])]
     if len(jobs) > 1:
         with ThreadPoolExecutor(len(jobs)) as pool:
             results = list(pool.map(lambda job: _deal_band(*job), jobs))
     else:
         results = [_deal_band(*jobs[0])]
-    counts = np.concatenate([c for c, _, _ in results])
-    kept = [part for _, parts, _ in results for part in parts]
-    skipped = sum(s for _, _, s in results)
+    counts = np.concatenate([c for c, _, _, _ in results])
+    kept = [part for _, parts, _, _ in results for part in parts]
+    skipped = sum(s for _, _, s, _ in results)
+    tile_weight = np.concatenate([w for _, _, _, w in results])
 
     offsets = np.zeros(n_tiles + 1, np.int32)
     offsets[1:] = np.cumsum(counts)
     if not kept:
         return TileLists(offsets, np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE), tiles_x, tiles_y, k, skipped,
-                         tile)
-    entries = np.empty(int(offsets[-1]), np.int64)
-    for tile_ids, rank, blk in kept:                             # a few chunks per band, not tiles
-        entries[offsets[tile_ids] + rank] = blk
+                         tile, tile_weight)
+    if all(len(parts) <= 1 for _, parts, _, _ in results):
+        # One chunk per band: its pairs are already in tile order, and the bands follow each other.
+        entries = np.concatenate([blk for _, _, blk in kept])
+    else:
+        entries = np.empty(int(offsets[-1]), np.int64)
+        for tile_ids, rank, blk in kept:                         # a few chunks per band, not tiles
+            entries[offsets[tile_ids] + rank] = blk
     # Compact block table holding only listed blocks; ids stay in front-to-back order.
     used = np.zeros(order.size, bool)
     used[entries] = True
@@ -228,5 +277,6 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     table["lo"], table["hi"] = lo[src_rows], hi[src_rows]
     src = order[src_rows]
     table["kind"] = cand["kind"][src]
-    table["weight"] = np.minimum(cand["weight"][src], np.iinfo(np.int32).max)
-    return TileLists(offsets, remap[entries].astype(np.int32), table, tiles_x, tiles_y, k, skipped, tile)
+    table["weight"] = weight[src_rows]
+    return TileLists(offsets, remap[entries].astype(np.int32), table, tiles_x, tiles_y, k, skipped, tile,
+                     tile_weight)
