@@ -397,9 +397,41 @@ typedef struct {
     float8 fx, fy, fz;
 } LaneCells;
 
-LANE_HELPER LaneCells lane_cells(Ray* r, SubcubeBox box, int i, float delta)
+// The subcube box of each lane: lanes before `split` in a, the others in b (a step that runs from one
+// subcube into the next).
+typedef struct {
+    float8 lx, ly, lz;
+    int8 nx, ny, nz;
+} LaneBoxes;
+
+LANE_HELPER LaneBoxes lane_boxes(SubcubeBox a, SubcubeBox b, int split)
 {
-    const float fnx = (float)box.nx, fny = (float)box.ny, fnz = (float)box.nz;
+    const int8 in_b = (int8)(0, 1, 2, 3, 4, 5, 6, 7) >= split;
+    LaneBoxes l;
+    l.lx = in_b ? (float8)b.lx : (float8)a.lx;
+    l.ly = in_b ? (float8)b.ly : (float8)a.ly;
+    l.lz = in_b ? (float8)b.lz : (float8)a.lz;
+    l.nx = in_b ? (int8)b.nx : (int8)a.nx;
+    l.ny = in_b ? (int8)b.ny : (int8)a.ny;
+    l.nz = in_b ? (int8)b.nz : (int8)a.nz;
+    return l;
+}
+
+LANE_HELPER LaneBoxes lane_box(SubcubeBox a)
+{
+    LaneBoxes l;
+    l.lx = (float8)a.lx;
+    l.ly = (float8)a.ly;
+    l.lz = (float8)a.lz;
+    l.nx = (int8)a.nx;
+    l.ny = (int8)a.ny;
+    l.nz = (int8)a.nz;
+    return l;
+}
+
+LANE_HELPER LaneCells lane_cells(Ray* r, LaneBoxes box, int i, float delta)
+{
+    const float8 fnx = TO_FLOAT8(box.nx), fny = TO_FLOAT8(box.ny), fnz = TO_FLOAT8(box.nz);
     LaneCells c;
     c.i = (int8)(i, i + 1, i + 2, i + 3, i + 4, i + 5, i + 6, i + 7);
     float8 t = (TO_FLOAT8(c.i) + JIT(r)) * delta;
@@ -441,103 +473,141 @@ LANE_HELPER float8 lane_gradient(__global const GRAD_T* G0, LaneCells c, __const
                        gradient_pairs(G0, c.o, Z + Y), c.fx, c.fy, c.fz) * fp->gradient_unit;
 }
 
-// march_subcube's loop for a brick, eight samples per step, with the same arithmetic per sample
-// as the one-sample loop and compositing in sample order: the image and the counters are the same.
+// A ray's colour, opacity and counters while it marches in the lanes (registers, not the Ray).
+typedef struct {
+    float cr, cg, cb, ca;
+    uint comp, trav;
+} LaneAcc;
+
+// (Filled through a pointer: inlining a helper that returned the struct made clang emit an intrinsic
+// that Oclgrind lacks.)
+LANE_HELPER void lane_acc_load(Ray* r, LaneAcc* a)
+{
+    a->cr = r->cr;
+    a->cg = r->cg;
+    a->cb = r->cb;
+    a->ca = r->ca;
+    a->comp = 0;
+    a->trav = 0;
+}
+
+// Hands the colour back to the Ray and adds the counts to its own.
+LANE_HELPER void lane_acc_flush(Ray* r, LaneAcc* a)
+{
+    r->cr = a->cr;
+    r->cg = a->cg;
+    r->cb = a->cb;
+    r->ca = a->ca;
+    r->comp += a->comp;
+    r->trav += a->trav;
+    a->comp = 0;
+    a->trav = 0;
+}
+
+// One step of eight samples c.i (lanes whose bit is in in_range), with the same arithmetic per
+// sample as march_subcube's one-sample loop and compositing in sample order, so the image and the
+// counters are the same. mask_lo/hi: the leaf mask words of each lane's subcube. D0/G0: the brick the
+// offsets c.o count from. Returns 1 once the ray is opaque.
+LANE_HELPER int composite_step(Ray* r, LaneAcc* acc, LaneCells c, uint8 mask_lo, uint8 mask_hi, uint in_range,
+                               __global const DENSITY_T* D0, __global const GRAD_T* G0, int gather_safe,
+                               float ert, __constant FrameParams* fp, __global const float* table)
+{
+    const int8 x = c.x, y = c.y, z = c.z;
+    const float8 fx = c.fx, fy = c.fy, fz = c.fz;
+    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
+    const float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
+    // Leaf-mask test; lanes out of range never composite.
+    int8 leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
+    uint8 word = leaf < 32 ? mask_lo : mask_hi;
+    int8 hit = ((word >> TO_UINT8(leaf & 31)) & 1u) != 0u;
+    const uint live = LANE_BITS(hit) & in_range;
+    if (!live) {
+        acc->trav += POPCOUNT(in_range);
+        return 0;
+    }
+    // The corner pairs stay for shading, which differentiates the same trilinear reconstruction.
+    const CornerPairs c00 = density_pairs(D0, c.o, 0, gather_safe), c10 = density_pairs(D0, c.o, Y, gather_safe);
+    const CornerPairs c01 = density_pairs(D0, c.o, Z, gather_safe), c11 = density_pairs(D0, c.o, Z + Y, gather_safe);
+    float8 d = lerp3_lanes(c00, c10, c01, c11, fx, fy, fz);
+    float8 g = lane_gradient(G0, c, fp);
+    // tf_entry, per lane
+    float8 xd = (d - fp->density_lo) * fp->density_scale;
+    float8 xg = (g - fp->gradient_lo) * fp->gradient_scale;
+    xd = xd < 0.0f ? 0.0f : (xd > nd1 ? nd1 : xd);
+    xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
+    const int8 entry = (TO_INT8(xd) * fp->ng + TO_INT8(xg)) * 4;
+#if SHADING
+    // march_subcube's headlight shading, per lane (v000 = c00.lo, v001 = c00.hi, v010 = c10.lo, ...).
+    float8 ax = c00.hi - c00.lo, bx = c10.hi - c10.lo, cx_ = c01.hi - c01.lo, dx_ = c11.hi - c11.lo;
+    float8 ex = ax + fy * (bx - ax), gx_ = ex + fz * ((cx_ + fy * (dx_ - cx_)) - ex);
+    float8 ay = c10.lo - c00.lo, by = c10.hi - c00.hi, cy_ = c11.lo - c01.lo, dy_ = c11.hi - c01.hi;
+    float8 ey = ay + fx * (by - ay), gy_ = ey + fz * ((cy_ + fx * (dy_ - cy_)) - ey);
+    float8 az = c01.lo - c00.lo, bz = c01.hi - c00.hi, cz_ = c11.lo - c10.lo, dz_ = c11.hi - c10.hi;
+    float8 ez = az + fx * (bz - az), gz_ = ez + fy * ((cz_ + fx * (dz_ - cz_)) - ez);
+    gx_ /= fp->spacing[0];
+    gy_ /= fp->spacing[1];
+    gz_ /= fp->spacing[2];
+    float8 gg = gx_ * gx_ + gy_ * gy_ + gz_ * gz_;
+    float8 ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / SQRT8(gg);
+    ndl = ndl < 0.0f ? -ndl : ndl;
+    ndl = gg > 1e-20f ? ndl : 1.0f;
+    const float n_ = fp->shininess;
+    union { float8 v; float a[8]; } lit_lane, spec_lane;
+    lit_lane.v = fp->ambient + fp->diffuse * ndl;
+    spec_lane.v = fp->specular * (ndl / (n_ - n_ * ndl + ndl));
+#define SHADE(n) \
+        float spec = spec_lane.a[n] * e[3]; \
+        acc->cr += w * (e[0] * lit_lane.a[n] + spec); \
+        acc->cg += w * (e[1] * lit_lane.a[n] + spec); \
+        acc->cb += w * (e[2] * lit_lane.a[n] + spec);
+#else
+#define SHADE(n) \
+        acc->cr += w * e[0]; \
+        acc->cg += w * e[1]; \
+        acc->cb += w * e[2];
+#endif
+    // Front to back over the live lanes, in lane order (the opacity of each sample weighs the
+    // next). Lanes in range that miss the leaf mask are traversal steps, up to the lane where the
+    // ray turns opaque; lanes after it are not counted, as in the one-sample loop. Walking the set
+    // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
+    union { int8 v; int a[8]; } entry_lane;
+    entry_lane.v = entry;
+    uint todo = live, counted = in_range;
+    while (todo) {
+        const int n = CTZ(todo);
+        todo &= todo - 1;
+        __global const float* e = table + entry_lane.a[n];
+        float w = 1.0f - acc->ca;
+        SHADE(n)
+        acc->ca += w * e[3];
+        acc->comp++;
+        if (acc->ca >= ert) {
+            counted &= (2u << n) - 1u;
+            acc->trav += POPCOUNT(counted & ~live);
+            return 1;
+        }
+    }
+    acc->trav += POPCOUNT(counted & ~live);
+#undef SHADE
+    return 0;
+}
+
+// march_subcube's loop for a brick, eight samples per step.
 inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const DENSITY_T* D0,
                              __global const GRAD_T* G0, int gather_safe, int ia, int ib, float delta,
                              float ert, __constant FrameParams* fp, __global const float* table)
 {
-    const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
-    const uint mask_lo = (uint)mask, mask_hi = (uint)(mask >> 32);
-    const float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
-    // The colour lives in registers for the march (the Ray is in memory: march_subcube is not inlined).
-    float cr = r->cr, cg = r->cg, cb = r->cb, ca = r->ca;
-    uint comp = 0, trav = 0;
+    LaneAcc acc;
+    lane_acc_load(r, &acc);
+    const uint8 mask_lo = (uint8)(uint)mask, mask_hi = (uint8)(uint)(mask >> 32);
+    const LaneBoxes boxes = lane_box(box);
     int opaque = 0;
     for (int i = ia; i <= ib && !opaque; i += 8) {
-        const LaneCells c = lane_cells(r, box, i, delta);
-        const int8 ii = c.i, x = c.x, y = c.y, z = c.z;
-        const float8 fx = c.fx, fy = c.fy, fz = c.fz;
-        // Leaf-mask test; lanes past ib never composite.
-        int8 leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
-        uint8 word = leaf < 32 ? (uint8)mask_lo : (uint8)mask_hi;
-        int8 hit = ((word >> TO_UINT8(leaf & 31)) & 1u) != 0u;
-        const uint in_range = LANE_BITS(ii <= ib), live = LANE_BITS(hit) & in_range;
-        if (!live) {
-            trav += POPCOUNT(in_range);
-            continue;
-        }
-        // The corner pairs stay for shading, which differentiates the same trilinear reconstruction.
-        const CornerPairs c00 = density_pairs(D0, c.o, 0, gather_safe), c10 = density_pairs(D0, c.o, Y, gather_safe);
-        const CornerPairs c01 = density_pairs(D0, c.o, Z, gather_safe), c11 = density_pairs(D0, c.o, Z + Y, gather_safe);
-        float8 d = lerp3_lanes(c00, c10, c01, c11, fx, fy, fz);
-        float8 g = lane_gradient(G0, c, fp);
-        // tf_entry, per lane
-        float8 xd = (d - fp->density_lo) * fp->density_scale;
-        float8 xg = (g - fp->gradient_lo) * fp->gradient_scale;
-        xd = xd < 0.0f ? 0.0f : (xd > nd1 ? nd1 : xd);
-        xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
-        const int8 entry = (TO_INT8(xd) * fp->ng + TO_INT8(xg)) * 4;
-#if SHADING
-        // march_subcube's headlight shading, per lane (v000 = c00.lo, v001 = c00.hi, v010 = c10.lo, ...).
-        float8 ax = c00.hi - c00.lo, bx = c10.hi - c10.lo, cx_ = c01.hi - c01.lo, dx_ = c11.hi - c11.lo;
-        float8 ex = ax + fy * (bx - ax), gx_ = ex + fz * ((cx_ + fy * (dx_ - cx_)) - ex);
-        float8 ay = c10.lo - c00.lo, by = c10.hi - c00.hi, cy_ = c11.lo - c01.lo, dy_ = c11.hi - c01.hi;
-        float8 ey = ay + fx * (by - ay), gy_ = ey + fz * ((cy_ + fx * (dy_ - cy_)) - ey);
-        float8 az = c01.lo - c00.lo, bz = c01.hi - c00.hi, cz_ = c11.lo - c10.lo, dz_ = c11.hi - c10.hi;
-        float8 ez = az + fx * (bz - az), gz_ = ez + fy * ((cz_ + fx * (dz_ - cz_)) - ez);
-        gx_ /= fp->spacing[0];
-        gy_ /= fp->spacing[1];
-        gz_ /= fp->spacing[2];
-        float8 gg = gx_ * gx_ + gy_ * gy_ + gz_ * gz_;
-        float8 ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / SQRT8(gg);
-        ndl = ndl < 0.0f ? -ndl : ndl;
-        ndl = gg > 1e-20f ? ndl : 1.0f;
-        const float n_ = fp->shininess;
-        union { float8 v; float a[8]; } lit_lane, spec_lane;
-        lit_lane.v = fp->ambient + fp->diffuse * ndl;
-        spec_lane.v = fp->specular * (ndl / (n_ - n_ * ndl + ndl));
-#define SHADE(n) \
-            float spec = spec_lane.a[n] * e[3]; \
-            cr += w * (e[0] * lit_lane.a[n] + spec); \
-            cg += w * (e[1] * lit_lane.a[n] + spec); \
-            cb += w * (e[2] * lit_lane.a[n] + spec);
-#else
-#define SHADE(n) \
-            cr += w * e[0]; \
-            cg += w * e[1]; \
-            cb += w * e[2];
-#endif
-        // Front to back over the live lanes, in lane order (the opacity of each sample weighs the
-        // next). Lanes in range that miss the leaf mask are traversal steps, up to the lane where the
-        // ray turns opaque; lanes after it are not counted, as in the one-sample loop. Walking the set
-        // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
-        union { int8 v; int a[8]; } entry_lane;
-        entry_lane.v = entry;
-        uint todo = live, counted = in_range;
-        while (todo) {
-            const int n = CTZ(todo);
-            todo &= todo - 1;
-            __global const float* e = table + entry_lane.a[n];
-            float w = 1.0f - ca;
-            SHADE(n)
-            ca += w * e[3];
-            comp++;
-            if (ca >= ert) {
-                opaque = 1;
-                counted &= (2u << n) - 1u;
-                break;
-            }
-        }
-        trav += POPCOUNT(counted & ~live);
-#undef SHADE
+        const LaneCells c = lane_cells(r, boxes, i, delta);
+        opaque = composite_step(r, &acc, c, mask_lo, mask_hi, LANE_BITS(c.i <= ib), D0, G0, gather_safe, ert, fp,
+                                table);
     }
-    r->cr = cr;
-    r->cg = cg;
-    r->cb = cb;
-    r->ca = ca;
-    r->comp += comp;
-    r->trav += trav;
+    lane_acc_flush(r, &acc);
     return opaque;
 }
 
@@ -549,7 +619,7 @@ inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T
 {
     const float none = BLEND == 1 ? -INFINITY : INFINITY;
     for (int i = ia; i <= ib; i += 8) {
-        const LaneCells c = lane_cells(r, box, i, delta);
+        const LaneCells c = lane_cells(r, lane_box(box), i, delta);
         float8 d = lane_density(D0, c, gather_safe);
         d = c.i <= ib ? d : none;
         r->comp += ib - i + 1 < 8 ? ib - i + 1 : 8;
@@ -609,7 +679,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     // order through pi_sample, as the one-sample loop below does.
     {
         for (int i = ia; i <= ib; i += 8) {
-            const LaneCells c = lane_cells(r, box, i, delta);
+            const LaneCells c = lane_cells(r, lane_box(box), i, delta);
             const float8 d = lane_density(D0, c, GATHER_SAFE(brick, fp)), g = lane_gradient(G0, c, fp);
 #define SEGMENT_LANE(n, s) \
             if (i + n <= ib && pi_sample(r, i + n, d.s, g.s, delta, ert, fp, VOLUME_ARGS, table)) \
@@ -685,6 +755,79 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     return 0;
 }
 
+#if LANES == 8 && !PREINT
+// Bricks whose offsets from each other a step may mix: the gathers take 32-bit byte offsets.
+#define PAIR_BRICK_REACH ((int)(0x7fffffff / (BRICK_VERTS * 4)) - 1)
+
+// walk_subcubes with 8-sample steps that run on into the next subcube: a subcube's last, partial
+// step takes the first samples of the next one when that one has a brick too, instead of leaving
+// lanes idle (a ray crosses a subcube in about 10 samples). Each sample keeps its own subcube's
+// brick, box and leaf mask, so the samples, the image and the counters equal walk_subcubes'.
+inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_delta, float ert,
+                               __constant FrameParams* fp, VOLUME_PARAMS, __global const ulong* subcube_mask,
+                               __global const float* table)
+{
+    LaneAcc acc;
+    lane_acc_load(r, &acc);
+    int opaque = 0;
+    int i = ia;
+    while (i <= ib && !opaque) {
+        int sx, sy, sz;
+        const int ie = subcube_of_sample(r, i, ib, delta, inv_delta, fp, &sx, &sy, &sz);
+        const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
+        const ulong mask = subcube_mask[sub];
+        const int brick = mask != 0UL ? brick_of[sub] : -1;
+        if (brick < 0) {
+            // Leapt (mask 0), or a constant subcube, which march_subcube composites through the Ray.
+            if (mask == 0UL) {
+                acc.trav++;
+            } else {
+                lane_acc_flush(r, &acc);
+                opaque = march_subcube(r, sx, sy, sz, i, ie, delta, ert, fp, VOLUME_ARGS, subcube_mask, table);
+                lane_acc_load(r, &acc);
+            }
+            i = ie + 1;
+            continue;
+        }
+        const SubcubeBox box = subcube_box(sx, sy, sz, fp);
+        __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
+        __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
+        const int safe = GATHER_SAFE(brick, fp);
+        const uint8 lo = (uint8)(uint)mask, hi = (uint8)(uint)(mask >> 32);
+        const LaneBoxes boxes = lane_box(box);
+        for (; ie - i >= 7 && !opaque; i += 8)
+            opaque = composite_step(r, &acc, lane_cells(r, boxes, i, delta), lo, hi, 0xffu, D0, G0, safe, ert, fp,
+                                    table);
+        if (opaque || i > ie)
+            continue;
+        // The last step here: n samples, then those of the next subcube if it has a brick.
+        const int n = ie - i + 1;
+        if (ie < ib) {
+            int tx, ty, tz;
+            const int ie2 = subcube_of_sample(r, ie + 1, ib, delta, inv_delta, fp, &tx, &ty, &tz);
+            const int sub2 = (tz * fp->grid[1] + ty) * fp->grid[0] + tx;
+            const ulong mask2 = subcube_mask[sub2];
+            const int brick2 = mask2 != 0UL ? brick_of[sub2] : -1;
+            if (brick2 >= 0 && abs(brick2 - brick) <= PAIR_BRICK_REACH) {
+                const int8 in_b = (int8)(0, 1, 2, 3, 4, 5, 6, 7) >= n;
+                LaneCells c = lane_cells(r, lane_boxes(box, subcube_box(tx, ty, tz, fp), n), i, delta);
+                c.o += in_b & (int8)((brick2 - brick) * BRICK_VERTS);
+                const uint8 lo2 = in_b ? (uint8)(uint)mask2 : lo, hi2 = in_b ? (uint8)(uint)(mask2 >> 32) : hi;
+                opaque = composite_step(r, &acc, c, lo2, hi2, LANE_BITS(c.i <= ie2), D0, G0,
+                                        safe && GATHER_SAFE(brick2, fp), ert, fp, table);
+                i = i + 8 < ie2 + 1 ? i + 8 : ie2 + 1;
+                continue;
+            }
+        }
+        const LaneCells c = lane_cells(r, boxes, i, delta);
+        opaque = composite_step(r, &acc, c, lo, hi, LANE_BITS(c.i <= ie), D0, G0, safe, ert, fp, table);
+        i = ie + 1;
+    }
+    lane_acc_flush(r, &acc);
+    return opaque;
+}
+#endif
+
 // Samples ia..ib through the subcube grid: transparent subcubes (mask 0) cost one traversal step
 // each and are leapt over; the others are marched. Returns 1 once the ray is opaque.
 inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, float ert,
@@ -692,6 +835,9 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
                          VOLUME_PARAMS, __global const ulong* subcube_mask,
                          __global const float* table)
 {
+#if LANES == 8 && !PREINT
+    return walk_subcubes_lanes(r, ia, ib, delta, inv_delta, ert, fp, VOLUME_ARGS, subcube_mask, table);
+#endif
     int i = ia;
     while (i <= ib) {
         int sx, sy, sz;
