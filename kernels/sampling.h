@@ -397,24 +397,24 @@ typedef struct {
     float8 fx, fy, fz;
 } LaneCells;
 
-// The subcube box of each lane: lanes before `split` in a, the others in b (a step that runs from one
-// subcube into the next).
+// The subcube box of each lane (a step may run from one subcube into the next ones).
 typedef struct {
     float8 lx, ly, lz;
     int8 nx, ny, nz;
 } LaneBoxes;
 
-LANE_HELPER LaneBoxes lane_boxes(SubcubeBox a, SubcubeBox b, int split)
+#define LANE_IDS ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
+
+// Lanes from `first` on in box b.
+LANE_HELPER void lane_boxes_from(LaneBoxes* l, SubcubeBox b, int first)
 {
-    const int8 in_b = (int8)(0, 1, 2, 3, 4, 5, 6, 7) >= split;
-    LaneBoxes l;
-    l.lx = in_b ? (float8)b.lx : (float8)a.lx;
-    l.ly = in_b ? (float8)b.ly : (float8)a.ly;
-    l.lz = in_b ? (float8)b.lz : (float8)a.lz;
-    l.nx = in_b ? (int8)b.nx : (int8)a.nx;
-    l.ny = in_b ? (int8)b.ny : (int8)a.ny;
-    l.nz = in_b ? (int8)b.nz : (int8)a.nz;
-    return l;
+    const int8 in_b = LANE_IDS >= first;
+    l->lx = in_b ? (float8)b.lx : l->lx;
+    l->ly = in_b ? (float8)b.ly : l->ly;
+    l->lz = in_b ? (float8)b.lz : l->lz;
+    l->nx = in_b ? (int8)b.nx : l->nx;
+    l->ny = in_b ? (int8)b.ny : l->ny;
+    l->nz = in_b ? (int8)b.nz : l->nz;
 }
 
 LANE_HELPER LaneBoxes lane_box(SubcubeBox a)
@@ -759,8 +759,8 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
 // Bricks whose offsets from each other a step may mix: the gathers take 32-bit byte offsets.
 #define PAIR_BRICK_REACH ((int)(0x7fffffff / (BRICK_VERTS * 4)) - 1)
 
-// walk_subcubes with 8-sample steps that run on into the next subcube: a subcube's last, partial
-// step takes the first samples of the next one when that one has a brick too, instead of leaving
+// walk_subcubes with 8-sample steps that run on into the next subcubes: a subcube's last, partial
+// step takes the first samples of the next ones while they have bricks too, instead of leaving
 // lanes idle (a ray crosses a subcube in about 10 samples). Each sample keeps its own subcube's
 // brick, box and leaf mask, so the samples, the image and the counters equal walk_subcubes'.
 inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_delta, float ert,
@@ -771,9 +771,13 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
     lane_acc_load(r, &acc);
     int opaque = 0;
     int i = ia;
+    // A subcube that the last step ran into and did not finish, and its last sample.
+    int known = 0, ksx = 0, ksy = 0, ksz = 0, kie = 0;
     while (i <= ib && !opaque) {
-        int sx, sy, sz;
-        const int ie = subcube_of_sample(r, i, ib, delta, inv_delta, fp, &sx, &sy, &sz);
+        int sx = ksx, sy = ksy, sz = ksz, ie = kie;
+        if (!known)
+            ie = subcube_of_sample(r, i, ib, delta, inv_delta, fp, &sx, &sy, &sz);
+        known = 0;
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         const ulong mask = subcube_mask[sub];
         const int brick = mask != 0UL ? brick_of[sub] : -1;
@@ -789,39 +793,48 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
             i = ie + 1;
             continue;
         }
-        const SubcubeBox box = subcube_box(sx, sy, sz, fp);
         __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
         __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
-        const int safe = GATHER_SAFE(brick, fp);
-        const uint8 lo = (uint8)(uint)mask, hi = (uint8)(uint)(mask >> 32);
-        const LaneBoxes boxes = lane_box(box);
+        LaneBoxes boxes = lane_box(subcube_box(sx, sy, sz, fp));
+        uint8 lo = (uint8)(uint)mask, hi = (uint8)(uint)(mask >> 32);
+        int gather_safe = GATHER_SAFE(brick, fp);
         for (; ie - i >= 7 && !opaque; i += 8)
-            opaque = composite_step(r, &acc, lane_cells(r, boxes, i, delta), lo, hi, 0xffu, D0, G0, safe, ert, fp,
-                                    table);
+            opaque = composite_step(r, &acc, lane_cells(r, boxes, i, delta), lo, hi, 0xffu, D0, G0, gather_safe, ert,
+                                    fp, table);
         if (opaque || i > ie)
             continue;
-        // The last step here: n samples, then those of the next subcube if it has a brick.
-        const int n = ie - i + 1;
-        if (ie < ib) {
+        // The last step here: its n samples, then those of the next subcubes while they have bricks.
+        int8 offset = 0, last = (int8)ie;
+        int n = ie - i + 1, next = ie + 1;
+        while (n < 8 && next <= ib) {
             int tx, ty, tz;
-            const int ie2 = subcube_of_sample(r, ie + 1, ib, delta, inv_delta, fp, &tx, &ty, &tz);
+            const int te = subcube_of_sample(r, next, ib, delta, inv_delta, fp, &tx, &ty, &tz);
             const int sub2 = (tz * fp->grid[1] + ty) * fp->grid[0] + tx;
             const ulong mask2 = subcube_mask[sub2];
             const int brick2 = mask2 != 0UL ? brick_of[sub2] : -1;
-            if (brick2 >= 0 && abs(brick2 - brick) <= PAIR_BRICK_REACH) {
-                const int8 in_b = (int8)(0, 1, 2, 3, 4, 5, 6, 7) >= n;
-                LaneCells c = lane_cells(r, lane_boxes(box, subcube_box(tx, ty, tz, fp), n), i, delta);
-                c.o += in_b & (int8)((brick2 - brick) * BRICK_VERTS);
-                const uint8 lo2 = in_b ? (uint8)(uint)mask2 : lo, hi2 = in_b ? (uint8)(uint)(mask2 >> 32) : hi;
-                opaque = composite_step(r, &acc, c, lo2, hi2, LANE_BITS(c.i <= ie2), D0, G0,
-                                        safe && GATHER_SAFE(brick2, fp), ert, fp, table);
-                i = i + 8 < ie2 + 1 ? i + 8 : ie2 + 1;
-                continue;
+            if (brick2 < 0 || abs(brick2 - brick) > PAIR_BRICK_REACH)
+                break;
+            const int8 in_next = LANE_IDS >= n;
+            lane_boxes_from(&boxes, subcube_box(tx, ty, tz, fp), n);
+            offset = in_next ? (int8)((brick2 - brick) * BRICK_VERTS) : offset;
+            lo = in_next ? (uint8)(uint)mask2 : lo;
+            hi = in_next ? (uint8)(uint)(mask2 >> 32) : hi;
+            last = in_next ? (int8)te : last;
+            gather_safe = gather_safe && GATHER_SAFE(brick2, fp);
+            n += te - next + 1;
+            if (n > 8) {        // the step ends inside this subcube: the loop goes on from there
+                known = 1;
+                ksx = tx;
+                ksy = ty;
+                ksz = tz;
+                kie = te;
             }
+            next = te + 1;
         }
-        const LaneCells c = lane_cells(r, boxes, i, delta);
-        opaque = composite_step(r, &acc, c, lo, hi, LANE_BITS(c.i <= ie), D0, G0, safe, ert, fp, table);
-        i = ie + 1;
+        LaneCells c = lane_cells(r, boxes, i, delta);
+        c.o += offset;
+        opaque = composite_step(r, &acc, c, lo, hi, LANE_BITS(c.i <= last), D0, G0, gather_safe, ert, fp, table);
+        i = i + 8 < next ? i + 8 : next;
     }
     lane_acc_flush(r, &acc);
     return opaque;
