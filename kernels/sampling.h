@@ -812,6 +812,12 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
             const int sub2 = (tz * fp->grid[1] + ty) * fp->grid[0] + tx;
             const ulong mask2 = subcube_mask[sub2];
             const int brick2 = mask2 != 0UL ? brick_of[sub2] : -1;
+            // The walk goes on in this subcube unless the step takes all of it.
+            known = 1;
+            ksx = tx;
+            ksy = ty;
+            ksz = tz;
+            kie = te;
             if (brick2 < 0 || abs(brick2 - brick) > PAIR_BRICK_REACH)
                 break;
             const int8 in_next = LANE_IDS >= n;
@@ -822,13 +828,7 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
             last = in_next ? (int8)te : last;
             gather_safe = gather_safe && GATHER_SAFE(brick2, fp);
             n += te - next + 1;
-            if (n > 8) {        // the step ends inside this subcube: the loop goes on from there
-                known = 1;
-                ksx = tx;
-                ksy = ty;
-                ksz = tz;
-                kie = te;
-            }
+            known = n > 8;
             next = te + 1;
         }
         LaneCells c = lane_cells(r, boxes, i, delta);
