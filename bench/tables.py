@@ -27,9 +27,13 @@ def report(results):
         s = e["index"]
         rows.append([e["name"], "×".join(map(str, e["shape_zyx"][::-1])) + f" {e['dtype']}", f"{s['data_bytes'] / 1e6:.1f}",
                      f"{s['bono_bytes'] / 1e6:.2f} ({s['bono_share']:.1%})", f"{s['octree_bytes'] / 1e6:.2f} ({s['octree_share']:.1%})",
-                     f"{s['brick_bytes'] / 1e6:.1f}", f"{e['preprocess_seconds']:.2f}"])
-    parts.append("## Table I: index sizes and preprocessing\n\n" + _table(
-        ["dataset", "grid", "data MB", "BONO MB", "subcube octrees MB", "bricks MB", "preprocess s"], rows))
+                     f"{s['brick_bytes'] / 1e6:.1f}",
+                     f"{e['preprocess_seconds']:.2f}" + (" (cache)" if e.get("index_from_cache") else "")])
+    table1 = _table(["dataset", "grid", "data MB", "BONO MB", "subcube octrees MB", "bricks MB", "preprocess s"], rows)
+    if any(e.get("index_from_cache") for e in results["datasets"]):
+        table1 += ("\n\n(cache): the index came from the on-disk cache; the time is that of the run that built it "
+                   "(`--no-cache` on `tilecast render`, or an empty `TILECAST_CACHE_DIR`, measures it again).")
+    parts.append("## Table I: index sizes and preprocessing\n\n" + table1)
 
     rows2, rows3, rows4, rows6 = [], [], [], []
     for e in results["datasets"]:
