@@ -756,8 +756,9 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
 }
 
 #if LANES == 8 && !PREINT
-// Bricks whose offsets from each other a step may mix: the gathers take 32-bit byte offsets.
-#define PAIR_BRICK_REACH ((int)(0x7fffffff / (BRICK_VERTS * 4)) - 1)
+// How far apart (in bricks) the bricks of one step may be: the gathers take 32-bit byte offsets
+// from the step's first brick.
+#define STEP_BRICK_REACH ((int)(0x7fffffff / (BRICK_VERTS * 4)) - 1)
 
 // walk_subcubes with 8-sample steps that run on into the next subcubes: a subcube's last, partial
 // step takes the first samples of the next ones while they have bricks too, instead of leaving
@@ -818,7 +819,7 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
             ksy = ty;
             ksz = tz;
             kie = te;
-            if (brick2 < 0 || abs(brick2 - brick) > PAIR_BRICK_REACH)
+            if (brick2 < 0 || abs(brick2 - brick) > STEP_BRICK_REACH)
                 break;
             const int8 in_next = LANE_IDS >= n;
             lane_boxes_from(&boxes, subcube_box(tx, ty, tz, fp), n);
