@@ -106,7 +106,7 @@ def _pairs_by_tile(rect, wid, area, ids, tiles_x):
     last_tile = rect[:, 3] * tiles_x + rect[:, 2]
     id_bits = int(ids[-1]).bit_length()
     # Sort keys tile << id_bits | block, in int32 when they fit (half the memory traffic of int64:
-    # with it, bonsai 1024^2 close dealt in 0.074 s instead of 0.11 s).
+    # with it, build_tile_lists took 0.07 s instead of 0.11 s on bonsai 1024^2 close).
     dtype = np.int32 if (int(last_tile.max()) + 1) << id_bits < 2**31 else np.int64
     first = np.cumsum(area) - area               # each rectangle's first pair
     # Tile ids as a running sum of steps: +1 along a row, a jump to the next row's start, and from
