@@ -297,6 +297,33 @@ def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, o
     assert np.array_equal(one.rgba, eight.rgba), float(np.abs(one.rgba - eight.rgba).max())
 
 
+@pytest.mark.parametrize("blend", ["composite", "mip", "minip"])
+def test_vector_lanes_on_bonsai(blend, tmp_path_factory):
+    """The same on a real volume at full size (bonsai 256^3, automatic TF, a far and a close view):
+    its rays cross many subcubes and BONO nodes, so the steps that run on into the next subcubes, and
+    for projections the leaps between them, are exercised far more than in the small scenes."""
+    import scenes
+    import tilecast as tc
+    from conftest import device_spec
+    from tilecast.transfer import auto_transfer_function
+
+    path = scenes.DATA_DIR / "bonsai.json"
+    if not path.exists():
+        pytest.skip("bonsai is not in ../shared/data")
+    vol = tc.load(path)
+    cache = tmp_path_factory.getbasetemp() / "bonsai-index"
+    one, eight = (tc.Renderer(vol, k=70, device=device_spec(), cache_dir=cache, lanes=lanes, blend=blend)
+                  for lanes in (1, 8))
+    tf = auto_transfer_function(one.index, "boundary")
+    for zenith, azimuth, distance in ((15, 12, "far"), (75, 102, "close")):
+        cam = tc.Camera.paper_view(vol, zenith=zenith, azimuth=azimuth, distance=distance, width=96, height=80)
+        a, b = one.render(tf, cam), eight.render(tf, cam)
+        assert a.stats["compositions"] > 0
+        for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond"):
+            assert a.stats[key] == b.stats[key], (distance, key)
+        assert np.array_equal(a.rgba, b.rgba), float(np.abs(a.rgba - b.rgba).max())
+
+
 def test_lanes_option():
     import scenes
     import tilecast as tc
