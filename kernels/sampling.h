@@ -618,8 +618,9 @@ inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T
                                 int gather_safe, int ia, int ib, float delta, __constant FrameParams* fp)
 {
     const float none = BLEND == 1 ? -INFINITY : INFINITY;
+    const LaneBoxes boxes = lane_box(box);
     for (int i = ia; i <= ib; i += 8) {
-        const LaneCells c = lane_cells(r, lane_box(box), i, delta);
+        const LaneCells c = lane_cells(r, boxes, i, delta);
         float8 d = lane_density(D0, c, gather_safe);
         d = c.i <= ib ? d : none;
         r->comp += ib - i + 1 < 8 ? ib - i + 1 : 8;
@@ -678,9 +679,11 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     // Densities and gradients of 8 samples per step in the lanes; each segment then composites in
     // order through pi_sample, as the one-sample loop below does.
     {
+        const LaneBoxes boxes = lane_box(box);
+        const int gather_safe = GATHER_SAFE(brick, fp);
         for (int i = ia; i <= ib; i += 8) {
-            const LaneCells c = lane_cells(r, lane_box(box), i, delta);
-            const float8 d = lane_density(D0, c, GATHER_SAFE(brick, fp)), g = lane_gradient(G0, c, fp);
+            const LaneCells c = lane_cells(r, boxes, i, delta);
+            const float8 d = lane_density(D0, c, gather_safe), g = lane_gradient(G0, c, fp);
 #define SEGMENT_LANE(n, s) \
             if (i + n <= ib && pi_sample(r, i + n, d.s, g.s, delta, ert, fp, VOLUME_ARGS, table)) \
                 return 1;

@@ -80,7 +80,7 @@ def tile_rects(camera, lo_world, hi_world, tiles_x, tiles_y, tile=DEFAULT_TILE):
 class TileLists:
     """CSR lists: tile t holds blocks entries[offsets[t]:offsets[t+1]] (ids into `blocks`)."""
 
-    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped, tile=DEFAULT_TILE, weights=None):
+    def __init__(self, offsets, entries, blocks, tiles_x, tiles_y, k, skipped, tile, weights):
         self.offsets, self.entries, self.blocks = offsets, entries, blocks
         self.tiles_x, self.tiles_y, self.k, self.tile = tiles_x, tiles_y, k, tile
         self.skipped_blocks = skipped
@@ -91,12 +91,7 @@ class TileLists:
 
     def tile_weights(self):
         """Summed weights of the blocks on each tile's list (build_tile_lists sums them as it deals)."""
-        if self._weights is not None:
-            return self._weights
-        # Each tile's entries are contiguous: differences of one running sum.
-        running = np.zeros(self.entries.size + 1, np.int64)
-        np.cumsum(self.blocks["weight"][self.entries], out=running[1:])
-        return running[self.offsets[1:]] - running[self.offsets[:-1]]
+        return self._weights
 
 
 def _pairs_by_tile(rect, wid, area, ids, tiles_x):
@@ -232,7 +227,7 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     cand = classification.blocks if blocks is None else blocks
     if k == 0 or cand["level"].size == 0:
         return TileLists(np.zeros(n_tiles + 1, np.int32), np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE),
-                         tiles_x, tiles_y, k, 0, tile)
+                         tiles_x, tiles_y, k, 0, tile, np.zeros(n_tiles, np.int64))
     spacing_xyz = np.array(index.spacing[::-1])
     eye_cells = camera.eye / spacing_xyz
     order = np.argsort(front_to_back_keys(cand, index.depth, index.subcube, eye_cells), kind="stable")
