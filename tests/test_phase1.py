@@ -217,9 +217,13 @@ def test_nothing_visible_gives_empty_lists(index):
     assert (lists.offsets == 0).all() and lists.entries.size == 0
 
 
-def test_tile_weights_sum_list_blocks(index):
+@pytest.mark.parametrize("k, chunk", [(3, 2048), (70, 2048), (3, 7)])
+def test_tile_weights_sum_list_blocks(index, k, chunk):
+    """Per-tile weights against a sum over each final list: with and without the k cut, one or
+    several chunks."""
     cls = classification(index, "mixed")
-    lists = build_tile_lists(cls, cameras(VOLUME)["close_15_12"], 3)
+    lists = build_tile_lists(cls, cameras(VOLUME)["close_15_12"], k, chunk=chunk)
+    assert lists.entries.size > 0
     w = lists.tile_weights()
     for t in range(w.size):
         ents = lists.entries[lists.offsets[t]:lists.offsets[t + 1]]
@@ -227,8 +231,9 @@ def test_tile_weights_sum_list_blocks(index):
 
 
 def test_block_level_choice(index, monkeypatch):
-    """The automatic block level: the finest with at most AUTO_BLOCKS nodes, coarser while the blocks
-    cover more than AUTO_PAIRS_PER_TILE tiles per screen tile (close views get coarser blocks)."""
+    """The automatic block level: the finest with at most AUTO_BLOCKS nodes and blocks at least
+    AUTO_BLOCK_CELLS across (while AUTO_MIN_BLOCKS nodes remain), coarser while the blocks cover more
+    than AUTO_PAIRS_PER_TILE tiles per screen tile (close views get coarser blocks)."""
     import tilecast.phase1 as p1
 
     cls = classification(index, "mixed")
@@ -236,10 +241,24 @@ def test_block_level_choice(index, monkeypatch):
     counts = cls.block_counts()
     depth = index.depth
     monkeypatch.setattr(p1, "AUTO_PAIRS_PER_TILE", 10 ** 9)
+    monkeypatch.setattr(p1, "AUTO_BLOCK_CELLS", index.subcube)       # no size rule
     for blocks in (10 ** 9, counts[depth] - 1, 0):
         monkeypatch.setattr(p1, "AUTO_BLOCKS", blocks)
         want = next((j for j in range(depth + 1) if counts[depth - j] <= blocks), depth)
         assert p1.choose_block_levels(cls, cams["far_45_102"]) == want
+    # The size rule: blocks at least AUTO_BLOCK_CELLS across, unless fewer than AUTO_MIN_BLOCKS remain.
+    monkeypatch.setattr(p1, "AUTO_BLOCKS", 10 ** 9)
+    assert depth >= 2 and counts[depth - 1] > counts[depth - 2]
+    far = cams["far_45_102"]
+    for cells, least, want in ((2 * index.subcube, 0, 1), (4 * index.subcube, 0, 2),
+                               (4 * index.subcube, counts[depth - 2], 2), (4 * index.subcube, counts[depth - 2] + 1, 1),
+                               (4 * index.subcube, counts[depth] + 1, 0), (2 ** 40, 0, depth)):
+        monkeypatch.setattr(p1, "AUTO_BLOCK_CELLS", cells)
+        monkeypatch.setattr(p1, "AUTO_MIN_BLOCKS", least)
+        assert p1.choose_block_levels(cls, far) == want, (cells, least)
+    monkeypatch.setattr(p1, "AUTO_BLOCKS", counts[depth - 1])           # the count rule can ask for more
+    monkeypatch.setattr(p1, "AUTO_BLOCK_CELLS", index.subcube)
+    assert p1.choose_block_levels(cls, far) == 1
     monkeypatch.setattr(p1, "AUTO_BLOCKS", 10 ** 9)
     monkeypatch.setattr(p1, "AUTO_PAIRS_PER_TILE", 0)
     assert p1.choose_block_levels(cls, cams["far_45_102"]) == depth

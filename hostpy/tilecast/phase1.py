@@ -126,6 +126,20 @@ def _pairs_by_tile(rect, wid, area, ids, tiles_x):
     return key >> id_bits, key & ((1 << id_bits) - 1)
 
 
+def _rect_sums(rect, weight, rows, tiles_x):
+    """Per-tile sums of `weight` over the inclusive tile rectangles `rect` of a rows x tiles_x band:
+    four corner updates per rectangle into a difference array, then a 2D prefix sum. bincount sums
+    in float64, exact for integer weights while every partial sum stays below 2**53 (block weights
+    are a few cells each)."""
+    stride = tiles_x + 1
+    size = (rows + 1) * stride
+    x0, y0, x1, y1 = rect[:, 0], rect[:, 1] * stride, rect[:, 2] + 1, (rect[:, 3] + 1) * stride
+    diff = (np.bincount(y0 + x0, weight, size) - np.bincount(y0 + x1, weight, size)
+            - np.bincount(y1 + x0, weight, size) + np.bincount(y1 + x1, weight, size))
+    sums = diff.reshape(rows + 1, stride).cumsum(0).cumsum(1)
+    return sums[:rows, :tiles_x].ravel().astype(np.int64)
+
+
 def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
     """Deal the ordered blocks (rows of rect, with weights) clipped to tile rows [ty0, ty1) to the
     tiles of one screen band. Returns the band's per-tile counts, chunks of (tile, rank in tile, block
@@ -169,14 +183,20 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
             run_len = np.diff(np.append(run_start, tile.size))
             run_tile = tile[run_start]
             before = counts[run_tile]
-            rank = np.arange(tile.size) - np.repeat(run_start - before, run_len)
-            pair_weight = weight[block]
-            if int((run_len + before).max()) > k:
+            # Weights summed over the rectangles (a difference array: blocks + tiles, not pairs),
+            # less those of the pairs that the k cut drops below.
+            tile_weight += _rect_sums(r, weight[ids], band_h, tiles_x)
+            overflow = int((run_len + before).max()) > k
+            rank = None
+            # Ranks are needed to cut at k, and to place the pairs when the band has several chunks;
+            # one pass of np.repeat over the pairs, 1.9 of 15 ms per tooth 512^2 far frame.
+            if overflow or start > 0 or stop < ids_all.size:
+                rank = np.arange(tile.size) - np.repeat(run_start - before, run_len)
+            if overflow:
                 ok = rank < k
-                pair_weight[~ok] = 0
+                cut = ~ok
+                tile_weight -= np.bincount(tile[cut], weight[block[cut]], minlength=n_tiles).astype(np.int64)
                 tile, rank, block = tile[ok], rank[ok], block[ok]
-            # Summed here, per run: a pass over the final entries took 10-20 ms per 1024^2 frame.
-            tile_weight[run_tile] += np.add.reduceat(pair_weight, run_start)
             counts[run_tile] = np.minimum(before + run_len, k)
             kept.append((tile + ty0 * tiles_x, rank, block))
         start = stop
@@ -192,9 +212,20 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
 #   bonsai close (four views): 16^3 0.46 / 1.94, 32^3 0.21 / 1.86; mr_head close: 0.43 -> 0.15, same Phase II;
 #   RMI-like 1024^3 far: 0.555 / 0.133 / 0.066 and 1.02 / 0.98 / 1.05; close: best at 32^3 (Phase II
 #   2.07 s against 2.27 at 64^3, as the ESL efficiency falls from 70 % to 64 %).
-# So: the finest level with at most AUTO_BLOCKS non-transparent nodes, made coarser while the blocks
-# would cover more than AUTO_PAIRS_PER_TILE tiles per 2x2 pixels on average (close views).
+# Later, with the cheaper Phase I and the vector kernel (2 cores, k = 70, six views, Phase I / Phase II
+# ms per frame for blocks of 8^3 / 16^3 / 32^3 / 64^3 cells):
+#   512^2 far: tooth 14.8 / 10.1 / 7.4 / 6.5 and 63 / 63 / 60 / 58; bonsai 32.0 / 12.1 / 8.3 / 7.0 and
+#   96 / 96 / 94 / 105; mr_head 33.4 / 11.8 / 8.1 / 7.6 and 134 / 123 / 121 / 119; engine, embryo and
+#   lidc2 alike (Phase II within +-6 %, the noise of that run, from 8^3 to 32^3; 64^3 up to 1.17x);
+#   1024^2 far: bonsai 74 / 27 / 21 / 19 and 376 / 360 / 359 / 401; tooth 32 / 24 / 18 / 15 and
+#   236 / 246 / 239 / 223.
+# So: the finest level with at most AUTO_BLOCKS non-transparent nodes and blocks at least
+# AUTO_BLOCK_CELLS cells across (unless that leaves fewer than AUTO_MIN_BLOCKS nodes: small volumes
+# keep finer blocks), made coarser while the blocks would cover more than AUTO_PAIRS_PER_TILE tiles
+# per 2x2 pixels on average (close views).
 AUTO_BLOCKS = 2048
+AUTO_BLOCK_CELLS = 32
+AUTO_MIN_BLOCKS = 32
 AUTO_PAIRS_PER_TILE = 10
 
 
@@ -203,6 +234,10 @@ def choose_block_levels(classification, camera, tile=DEFAULT_TILE):
     counts = classification.block_counts()
     depth = len(counts) - 1
     levels = next((j for j in range(depth + 1) if counts[depth - j] <= AUTO_BLOCKS), depth)
+    sized = min(max((AUTO_BLOCK_CELLS // classification.index.subcube).bit_length() - 1, 0), depth)
+    while sized > 0 and counts[depth - sized] < AUTO_MIN_BLOCKS:
+        sized -= 1
+    levels = max(levels, sized)
     spacing_xyz = np.array(classification.index.spacing[::-1])
     tiles_x, tiles_y = -(-camera.width // tile), -(-camera.height // tile)
     while levels < depth:

@@ -2,6 +2,8 @@
 the blocks on their lists, cut into a geometrically shrinking task sequence."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -13,11 +15,15 @@ def _spread_bits(v):
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def zorder_tiles(fine_x, fine_y):
-    """Linear ids (fy * fine_x + fx) of all fine tiles, sorted by Morton code of (fx, fy)."""
+    """Linear ids (fy * fine_x + fx) of all fine tiles, sorted by Morton code of (fx, fy); read-only,
+    kept per screen size (0.6 ms of a 512^2 frame's Phase I otherwise)."""
     fy, fx = np.divmod(np.arange(fine_x * fine_y, dtype=np.int64), fine_x)
     code = _spread_bits(fx) | (_spread_bits(fy) << np.uint64(1))
-    return np.argsort(code, kind="stable").astype(np.int32)
+    order = np.argsort(code, kind="stable").astype(np.int32)
+    order.flags.writeable = False
+    return order
 
 
 def geometric_tasks(weights, p):
