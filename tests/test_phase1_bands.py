@@ -48,3 +48,16 @@ def test_chunks_give_the_same_lists(chunk, k):
     assert np.array_equal(one.tile_weights(), chunked.tile_weights())
     if k == 1:
         assert chunked.skipped_blocks > 0     # the skip test ran
+
+
+@pytest.mark.parametrize("threads, chunk", [(8, 50), (5, 80), (3, 120)])
+def test_bands_with_one_and_several_chunks(threads, chunk):
+    """Some bands fit in one chunk while others need several: each band places its own entries.
+    (These cases failed when only bands of several chunks computed ranks.)"""
+    cls, cam = _scene(4)
+    one = build_tile_lists(cls, cam, 70, threads=1)
+    mixed = build_tile_lists(cls, cam, 70, threads=threads, chunk=chunk)
+    assert one.entries.size > 0
+    assert np.array_equal(one.offsets, mixed.offsets)
+    assert np.array_equal(one.blocks[one.entries], mixed.blocks[mixed.entries])
+    assert np.array_equal(one.tile_weights(), mixed.tile_weights())

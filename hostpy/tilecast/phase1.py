@@ -142,8 +142,8 @@ def _rect_sums(rect, weight, rows, tiles_x):
 
 def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
     """Deal the ordered blocks (rows of rect, with weights) clipped to tile rows [ty0, ty1) to the
-    tiles of one screen band. Returns the band's per-tile counts, chunks of (tile, rank in tile, block
-    row), the number of blocks skipped and the per-tile summed weights."""
+    tiles of one screen band. Returns the band's per-tile counts, its entries (block rows, tile by
+    tile), the number of blocks skipped and the per-tile summed weights."""
     n_tiles = (ty1 - ty0) * tiles_x
     counts = np.zeros(n_tiles, np.int64)
     tile_weight = np.zeros(n_tiles, np.int64)
@@ -188,8 +188,8 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
             tile_weight += _rect_sums(r, weight[ids], band_h, tiles_x)
             overflow = int((run_len + before).max()) > k
             rank = None
-            # Ranks are needed to cut at k, and to place the pairs when the band has several chunks;
-            # one pass of np.repeat over the pairs, 1.9 of 15 ms per tooth 512^2 far frame.
+            # Ranks are needed to cut at k, and to place the pairs when the band has several chunks
+            # (below); one pass of np.repeat over the pairs, 1.9 of 15 ms per tooth 512^2 far frame.
             if overflow or start > 0 or stop < ids_all.size:
                 rank = np.arange(tile.size) - np.repeat(run_start - before, run_len)
             if overflow:
@@ -198,10 +198,18 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
                 tile_weight -= np.bincount(tile[cut], weight[block[cut]], minlength=n_tiles).astype(np.int64)
                 tile, rank, block = tile[ok], rank[ok], block[ok]
             counts[run_tile] = np.minimum(before + run_len, k)
-            kept.append((tile + ty0 * tiles_x, rank, block))
+            kept.append((tile, rank, block))
         start = stop
         chunk *= 2
-    return counts, kept, skipped, tile_weight
+    if len(kept) == 1:
+        entries = kept[0][2]            # one chunk: its pairs are already in tile order
+    else:
+        band_offsets = np.zeros(n_tiles + 1, np.int64)
+        np.cumsum(counts, out=band_offsets[1:])
+        entries = np.empty(int(band_offsets[-1]), np.int64)
+        for tile, rank, block in kept:  # a few chunks per band, not tiles
+            entries[band_offsets[tile] + rank] = block
+    return counts, entries, skipped, tile_weight
 
 
 # Which blocks Phase I lists. Its cost grows with blocks x the tiles each covers, while the kernel's
@@ -281,22 +289,15 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     else:
         results = [_deal_band(*jobs[0])]
     counts = np.concatenate([c for c, _, _, _ in results])
-    kept = [part for _, parts, _, _ in results for part in parts]
+    entries = np.concatenate([e for _, e, _, _ in results])     # the bands follow each other
     skipped = sum(s for _, _, s, _ in results)
     tile_weight = np.concatenate([w for _, _, _, w in results])
 
     offsets = np.zeros(n_tiles + 1, np.int32)
     offsets[1:] = np.cumsum(counts)
-    if not kept:
+    if not entries.size:
         return TileLists(offsets, np.zeros(0, np.int32), np.zeros(0, BLOCK_DTYPE), tiles_x, tiles_y, k, skipped,
                          tile, tile_weight)
-    if all(len(parts) <= 1 for _, parts, _, _ in results):
-        # One chunk per band: its pairs are already in tile order, and the bands follow each other.
-        entries = np.concatenate([blk for _, _, blk in kept])
-    else:
-        entries = np.empty(int(offsets[-1]), np.int64)
-        for tile_ids, rank, blk in kept:                         # a few chunks per band, not tiles
-            entries[offsets[tile_ids] + rank] = blk
     # Compact block table holding only listed blocks; ids stay in front-to-back order.
     used = np.zeros(order.size, bool)
     used[entries] = True
