@@ -35,6 +35,7 @@ def measure_view(renderer, tf, volume, view, distance, size, repeats=3, warmup=1
             "compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond", "compositions",
             "traversal_steps", "esl_efficiency", "beyond_k_share", "tasks", "list_entries")},
         "per_group": stats["per_group"],
+        "group_busy_shares": stats["group_busy_shares"],
     }
 
 

@@ -67,7 +67,7 @@ def report(results):
                 tasks = _group_sum(v, "tasks")
                 rows6.append([e["name"], f"{size}²", dist, " / ".join(f"{x / 1e6:.2f}" for x in comp),
                               f"{_cv(comp):.1%}", " / ".join(f"{x / 1e6:.2f}" for x in trav), f"{_cv(trav):.1%}",
-                              " / ".join(str(int(x)) for x in tasks)])
+                              " / ".join(str(int(x)) for x in tasks), _busy_cell(v)])
     parts.append("## Table II: Phase I and II seconds, compositions (×10³) within k and beyond\n\n" + _table(
         ["dataset", "screen", "view", "k", "Phase I s", "Phase II s", "k-list", "beyond", "beyond %"], rows2))
     parts.append("## Table III: compositions and traversal steps (×10⁶), k = 0 and k = k*\n\n" + _table(
@@ -75,7 +75,12 @@ def report(results):
     parts.append("## Table IV: frames per second\n\n" + _table(
         ["dataset", "screen", "view", "fps (k*)", "fps (k=0)", "speed-up"], rows4))
     parts.append("## Table VI: per-work-group compositions and traversal steps (×10⁶, summed over views), tasks\n\n"
-                 + _table(["dataset", "screen", "view", "compositions", "σ/mean", "traversal", "σ/mean", "tasks"], rows6))
+                 + _table(["dataset", "screen", "view", "compositions", "σ/mean", "traversal", "σ/mean", "tasks",
+                           "busy"], rows6)
+                 + "\n\nbusy: each group's span from its start to finding the task list empty, as a share of "
+                 "Phase II's span (the device's cycle counter; mean over views). Near 100 % for every group "
+                 "means the task list kept all of them working to the end; the work per group then differs "
+                 "as much as the speeds of the cores did.")
     for e in results["datasets"]:
         if e.get("sweep"):
             rows = [[s["k"], f"{mean_over_views(s['views'], ('frame_seconds', 'median')):.3f}",
@@ -123,6 +128,13 @@ def _group_sum(views, what):
             "traversal": ("traversal_k", "traversal_beyond"), "tasks": ("tasks",)}[what]
     n = len(views[0]["per_group"]["tasks"])
     return [sum(v["per_group"][key][g] for v in views for key in keys) for g in range(n)]
+
+
+def _busy_cell(views):
+    shares = [v.get("group_busy_shares") for v in views]
+    if not shares or any(s is None for s in shares):
+        return "n/a"
+    return " / ".join(f"{statistics.mean(s[g] for s in shares):.1%}" for g in range(len(shares[0])))
 
 
 def _cv(values):

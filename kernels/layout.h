@@ -47,4 +47,7 @@ typedef struct {
     int last_brick;         // the brick whose data ends the brick buffers (LANES 8 reads past a pair)
 } FrameParams;
 
-#define N_COUNTERS 5        // compositions_k, traversal_k, compositions_beyond, traversal_beyond, tasks
+// Per work-item: compositions_k, traversal_k, compositions_beyond, traversal_beyond; then, for
+// work-item 0 of a group (0 for the others): tasks taken, and the cycle counter when the group
+// started and when it found no task left (0 on devices without one).
+#define N_COUNTERS 7

@@ -12,6 +12,14 @@
 #define LOG2_TILE 1
 #endif
 
+// The CPU's time-stamp counter where there is one: each group's busy span, to tell how evenly the
+// task queue spread the time (the work per group also differs when the cores run at different speeds).
+#if defined(__x86_64__) || defined(__i386__)
+#define CYCLE_COUNTER() ((ulong)__builtin_readcyclecounter())
+#else
+#define CYCLE_COUNTER() 0UL
+#endif
+
 inline float safe_inverse(float d) { return 1.0f / (d < 0.0f ? (d > -1e-20f ? -1e-20f : d) : (d < 1e-20f ? 1e-20f : d)); }
 
 __kernel __attribute__((reqd_work_group_size(GROUP_SIZE, 1, 1)))
@@ -38,6 +46,7 @@ void render(__constant FrameParams* fp,
     // Totals live across the task loop's barriers, where PoCL keeps private values in per-work-item
     // memory arrays: the ray loops count in task-local variables and add them here once per task.
     ulong total_comp_k = 0, total_trav_k = 0, total_comp_b = 0, total_trav_b = 0, tasks_taken = 0;
+    const ulong clock_start = lid == 0 ? CYCLE_COUNTER() : 0UL;
 
     for (;;) {
         if (lid == 0)
@@ -189,4 +198,6 @@ void render(__constant FrameParams* fp,
     c[2] = total_comp_b;
     c[3] = total_trav_b;
     c[4] = tasks_taken;
+    c[5] = clock_start;
+    c[6] = lid == 0 ? CYCLE_COUNTER() : 0UL;
 }

@@ -38,6 +38,7 @@ scenes.FACE_TOL (1e-5 of the extent, far less than a step) and a pixel may match
 from __future__ import annotations
 
 import os
+import platform
 
 import numpy as np
 import pytest
@@ -148,6 +149,10 @@ def test_k_does_not_change_pixels(case, renderer_for):
         assert_images_close(frame.rgba, base, K_TOL, f"{_id(case)}-k{k}-vs-k0")
 
 
+def _is_pocl_on_x86(device):
+    return "Portable Computing Language" in device.platform.name and platform.machine() in ("x86_64", "AMD64")
+
+
 @pytest.mark.parametrize("k", [5, 70])
 def test_frame_stats(k, renderer_for):
     r = renderer_for("neghip")
@@ -171,6 +176,11 @@ def test_frame_stats(k, renderer_for):
     assert all(0 <= g < n_groups for g in owner), owner
     assert sorted(np.bincount(owner, minlength=n_groups).tolist()) == sorted(s["per_group"]["tasks"])
     assert np.array_equal(np.bincount(owner, minlength=n_groups), s["per_group"]["tasks"])
+    busy = s["group_busy_shares"]
+    if _is_pocl_on_x86(r.rt.device):
+        assert busy is not None, "PoCL's CPU device has the time-stamp counter"
+    if busy is not None:
+        assert len(busy) == n_groups and all(0.0 < b <= 1.0 for b in busy), busy
     if k == 5:
         assert s["compositions_beyond"] > 0, "k=5 on a close view must continue beyond the lists"
         assert 0.0 < s["beyond_k_share"] <= 1.0

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tilecast import clrt
-from tilecast.layouts import BLOCK_DTYPE, COUNTER_FIELDS, FRAME_DTYPE
+from tilecast.layouts import BLOCK_DTYPE, FRAME_DTYPE, N_COUNTERS
 
 DTYPES = {"Block": BLOCK_DTYPE, "FrameParams": FRAME_DTYPE}
 
@@ -101,4 +101,4 @@ def test_counter_count_matches_header():
     src = (clrt.kernel_dir() / "layout.h").read_text()
     m = re.search(r"#define\s+N_COUNTERS\s+(\d+)", src)
     assert m
-    assert int(m.group(1)) == len(COUNTER_FIELDS) + 1      # + the per-group task count
+    assert int(m.group(1)) == N_COUNTERS

@@ -205,3 +205,13 @@ def test_every_task_taken_once_on_device(renderer, size, k):
     assert np.array_equal(np.bincount(owner, minlength=wg), per)
     assert np.isfinite(frame.rgba).all()
     assert frame.rgba.shape == (size[1], size[0], 4)
+
+
+def test_group_busy_shares_closed_form():
+    """Spans over the whole Phase II span (first start to last end); None without a counter."""
+    from tilecast.render import _group_busy_shares
+    start, end = np.array([10, 20], np.uint64), np.array([110, 60], np.uint64)
+    assert _group_busy_shares(start, end) == [1.0, 0.4]
+    assert _group_busy_shares(np.array([30, 10], np.uint64), np.array([90, 70], np.uint64)) == [0.75, 0.75]
+    assert _group_busy_shares(np.zeros(2, np.uint64), np.zeros(2, np.uint64)) is None
+    assert _group_busy_shares(np.array([5, 5], np.uint64), np.array([5, 9], np.uint64)) is None

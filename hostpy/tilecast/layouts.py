@@ -48,5 +48,9 @@ FRAME_DTYPE = np.dtype([
     ("last_brick", np.int32),        # n_bricks - 1: the one brick LANES 8 must not read past
 ], align=True)
 
-# Per-work-item counters written at the end of Phase II (summed per work-group on the host).
+# Per-work-item counters written at the end of Phase II (summed per work-group on the host), then
+# the per-group ones that work-item 0 writes: tasks taken, and the device's cycle counter when the
+# group started and when it found the task list empty (0 where the device has none).
 COUNTER_FIELDS = ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond")
+GROUP_COUNTER_FIELDS = ("tasks", "clock_start", "clock_end")
+N_COUNTERS = len(COUNTER_FIELDS) + len(GROUP_COUNTER_FIELDS)

@@ -10,7 +10,7 @@ from .camera import Camera
 from .classification import Classification
 from .errors import RenderOptionError, TilecastError
 from .frame import Frame
-from .layouts import COUNTER_FIELDS, FRAME_DTYPE
+from .layouts import COUNTER_FIELDS, FRAME_DTYPE, N_COUNTERS
 from .phase1 import DEFAULT_TILE, TILE_SIZES, build_tile_lists, choose_block_levels
 from .preintegration import preintegrated_table
 from .preprocess import DEFAULT_SUBCUBE, build_index
@@ -195,7 +195,7 @@ class Renderer:
         rt = self.rt
         image = np.empty((h, w, 4), np.float32)
         n_items = self.work_groups * FINE * FINE
-        counters = np.zeros((n_items, 5), np.uint64)
+        counters = np.zeros((n_items, N_COUNTERS), np.uint64)
         owner = np.full(max(len(tasks), 1), -1, np.int32)
         bufs = [rt.to_device(fp), self._bufs["brick_density"], self._bufs["brick_gradient"],
                 self._bufs["brick_of"], tf_bufs["mask"], self._bufs["subcube_range"], tf_bufs["table"],
@@ -248,8 +248,9 @@ class Renderer:
         return fp
 
     def _stats(self, counters, owner, lists, tasks, phase1_s, phase2_s, classify_s):
-        per_item = counters.astype(np.int64).reshape(self.work_groups, FINE * FINE, 5)
-        per_group = per_item.sum(axis=1)
+        per_item = counters.reshape(self.work_groups, FINE * FINE, N_COUNTERS)
+        per_group = per_item[:, :, :5].astype(np.int64).sum(axis=1)
+        busy = _group_busy_shares(per_item[:, 0, 5], per_item[:, 0, 6])
         totals = {name: int(per_group[:, c].sum()) for c, name in enumerate(COUNTER_FIELDS)}
         comp = totals["compositions_k"] + totals["compositions_beyond"]
         trav = totals["traversal_k"] + totals["traversal_beyond"]
@@ -262,12 +263,25 @@ class Renderer:
             "work_groups": self.work_groups, "tasks": int(len(tasks)),
             "per_group": {name: per_group[:, c].tolist() for c, name in enumerate(COUNTER_FIELDS)}
             | {"tasks": per_group[:, 4].tolist()},
+            "group_busy_shares": busy,
             "task_owner": owner[:len(tasks)].tolist(),
             "list_entries": int(lists.entries.size), "list_blocks": int(lists.blocks.size),
             "full_lists": int((counts >= self.k).sum()) if self.k else int(counts.size),
             "skipped_blocks": int(lists.skipped_blocks),
             "tiles": int(counts.size),
         }
+
+
+def _group_busy_shares(start, end):
+    """Each work-group's busy span (start to finding the task list empty, in the device's cycle
+    counter) as a share of the whole Phase II span, first start to last finish; None where the device
+    has no counter. With dynamic tasks these stay near 1 however unequal the work per group is, which
+    is where the cores ran at different speeds."""
+    start, end = start.astype(np.int64), end.astype(np.int64)
+    if not start.all() or not (end > start).all():
+        return None
+    span = end.max() - start.min()
+    return ((end - start) / span).tolist()
 
 
 def _scale_rounded_up(scale):
