@@ -10,7 +10,7 @@ from .camera import Camera
 from .classification import Classification
 from .errors import RenderOptionError, TilecastError
 from .frame import Frame
-from .layouts import COUNTER_FIELDS, FRAME_DTYPE, N_COUNTERS
+from .layouts import COUNTER_FIELDS, FRAME_DTYPE, GROUP_COUNTER_FIELDS, N_COUNTERS
 from .phase1 import DEFAULT_TILE, TILE_SIZES, build_tile_lists, choose_block_levels
 from .preintegration import preintegrated_table
 from .preprocess import DEFAULT_SUBCUBE, build_index
@@ -249,8 +249,10 @@ class Renderer:
 
     def _stats(self, counters, owner, lists, tasks, phase1_s, phase2_s, classify_s):
         per_item = counters.reshape(self.work_groups, FINE * FINE, N_COUNTERS)
-        per_group = per_item[:, :, :5].astype(np.int64).sum(axis=1)
-        busy = _group_busy_shares(per_item[:, 0, 5], per_item[:, 0, 6])
+        col = {name: len(COUNTER_FIELDS) + i for i, name in enumerate(GROUP_COUNTER_FIELDS)}
+        # Summed over a group's work-items: the ray counters, and the tasks (only work-item 0 counts them).
+        per_group = per_item[:, :, :col["tasks"] + 1].astype(np.int64).sum(axis=1)
+        busy = _group_busy_shares(per_item[:, 0, col["clock_start"]], per_item[:, 0, col["clock_end"]])
         totals = {name: int(per_group[:, c].sum()) for c, name in enumerate(COUNTER_FIELDS)}
         comp = totals["compositions_k"] + totals["compositions_beyond"]
         trav = totals["traversal_k"] + totals["traversal_beyond"]
@@ -262,7 +264,7 @@ class Renderer:
             "beyond_k_share": totals["compositions_beyond"] / comp if comp else 0.0,
             "work_groups": self.work_groups, "tasks": int(len(tasks)),
             "per_group": {name: per_group[:, c].tolist() for c, name in enumerate(COUNTER_FIELDS)}
-            | {"tasks": per_group[:, 4].tolist()},
+            | {"tasks": per_group[:, col["tasks"]].tolist()},
             "group_busy_shares": busy,
             "task_owner": owner[:len(tasks)].tolist(),
             "list_entries": int(lists.entries.size), "list_blocks": int(lists.blocks.size),
@@ -275,8 +277,8 @@ class Renderer:
 def _group_busy_shares(start, end):
     """Each work-group's busy span (start to finding the task list empty, in the device's cycle
     counter) as a share of the whole Phase II span, first start to last finish; None where the device
-    has no counter. With dynamic tasks these stay near 1 however unequal the work per group is, which
-    is where the cores ran at different speeds."""
+    has no counter. With dynamic tasks these stay near 1 even where the work per group differs, as it
+    does when the cores run at different speeds."""
     start, end = start.astype(np.int64), end.astype(np.int64)
     if not start.all() or not (end > start).all():
         return None
