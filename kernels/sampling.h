@@ -822,7 +822,8 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
             ksy = ty;
             ksz = tz;
             kie = te;
-            if (brick2 < 0 || abs(brick2 - brick) > STEP_BRICK_REACH)
+            // (Plain comparisons: abs() is an out-of-line call on PoCL, once per subcube crossed here.)
+            if (brick2 < 0 || brick2 - brick > STEP_BRICK_REACH || brick - brick2 > STEP_BRICK_REACH)
                 break;
             const int8 in_next = LANE_IDS >= n;
             lane_boxes_from(&boxes, subcube_box(tx, ty, tz, fp), n);

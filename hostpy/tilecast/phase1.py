@@ -154,6 +154,9 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
     r_all[:, 1] = np.maximum(r_all[:, 1], ty0) - ty0
     r_all[:, 3] = np.minimum(r_all[:, 3], ty1 - 1) - ty0
     band_h = ty1 - ty0
+    # One chunk: its pairs come out in tile order, ready as the band's entries. Several: each chunk's
+    # pairs are placed by their ranks after the entries of the chunks before.
+    several_chunks = ids_all.size > chunk
     start = 0
     while start < ids_all.size:
         stop = min(start + chunk, ids_all.size)
@@ -188,9 +191,9 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
             tile_weight += _rect_sums(r, weight[ids], band_h, tiles_x)
             overflow = int((run_len + before).max()) > k
             rank = None
-            # Ranks are needed to cut at k, and to place the pairs when the band has several chunks
-            # (below); one pass of np.repeat over the pairs, 1.9 of 15 ms per tooth 512^2 far frame.
-            if overflow or start > 0 or stop < ids_all.size:
+            # Ranks are needed to cut at k, and to place the pairs of several chunks; one pass of
+            # np.repeat over the pairs, 1.9 of 15 ms per tooth 512^2 far frame.
+            if overflow or several_chunks:
                 rank = np.arange(tile.size) - np.repeat(run_start - before, run_len)
             if overflow:
                 ok = rank < k
@@ -201,8 +204,8 @@ def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
             kept.append((tile, rank, block))
         start = stop
         chunk *= 2
-    if len(kept) == 1:
-        entries = kept[0][2]            # one chunk: its pairs are already in tile order
+    if not several_chunks:
+        entries = kept[0][2] if kept else np.zeros(0, np.int64)
     else:
         band_offsets = np.zeros(n_tiles + 1, np.int64)
         np.cumsum(counts, out=band_offsets[1:])
