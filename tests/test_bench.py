@@ -34,3 +34,29 @@ def test_bench_writes_the_tables_and_peers(tmp_path, monkeypatch):
     again, report2 = _bench(tmp_path / "b")
     assert again["datasets"][0]["index_from_cache"]
     assert "(cache)" in report2.split("## Table II:")[0]
+
+
+def test_kernel_ab_tells_equal_kernels_from_changed_ones(tmp_path, monkeypatch):
+    """bench.kernel_ab: the installed kernels against a copy of themselves (equal images and counters)
+    and against a copy whose early termination was changed (both must be reported as different)."""
+    import shutil
+
+    import tilecast as tc
+    from conftest import device_spec
+    from tilecast.bench import datasets, kernel_ab
+    from tilecast.clrt import kernel_dir
+
+    monkeypatch.setenv("TILECAST_CACHE_DIR", str(tmp_path / "cache"))
+    same, changed = tmp_path / "same", tmp_path / "changed"
+    shutil.copytree(kernel_dir(), same)
+    shutil.copytree(kernel_dir(), changed)
+    src = (changed / "sampling.h").read_text()
+    assert src.count("ca >= ert") >= 3
+    (changed / "sampling.h").write_text(src.replace("ca >= ert", "ca >= 0.5f * ert"))
+    vol = datasets.generated(24)
+    cams = [tc.Camera.paper_view(vol, zenith=45, azimuth=a, distance="close", width=24, height=24) for a in (12, 102)]
+    res = kernel_ab.compare([kernel_dir(), same, changed], vol, cams, rounds=2, k=4, device=device_spec())
+    base, copy, other = res["versions"]
+    assert base["ratio_median"] == 1.0 and base["counters_equal"] and base["max_abs_image_difference"] == 0.0
+    assert copy["counters_equal"] and copy["max_abs_image_difference"] == 0.0 and copy["ratio_median"] > 0
+    assert not other["counters_equal"] and other["max_abs_image_difference"] > 0

@@ -80,7 +80,9 @@ def choose_device(spec=None):
 class Runtime:
     """A context and queue on one device, with programs built per option set."""
 
-    def __init__(self, device=None):
+    def __init__(self, device=None, kernels=None):
+        """kernels: a folder to build the kernels from instead of the installed ones (an A/B of two
+        kernel versions in one process: `python -m tilecast.bench.kernel_ab`)."""
         if device is None or isinstance(device, str):
             device = choose_device(device)
         self.device = device
@@ -91,6 +93,9 @@ class Runtime:
         # A CPU device reads host memory in place through USE_HOST_PTR (measured on PoCL: no second
         # copy of a 1 GiB buffer); elsewhere (Oclgrind, GPUs) read-only data is copied as usual.
         self.zero_copy = self.is_cpu and "Portable Computing Language" in device.platform.name
+        self.kernel_dir = Path(kernels) if kernels is not None else kernel_dir()
+        if not (self.kernel_dir / "render.cl").exists():
+            raise DeviceError(f"no render.cl in the kernels folder {self.kernel_dir}")
         self._programs = {}
 
     def describe(self):
@@ -103,7 +108,7 @@ class Runtime:
         key = (source_name, tuple(sorted(defines.items())))
         prg = self._programs.get(key)
         if prg is None:
-            kdir = kernel_dir()
+            kdir = self.kernel_dir
             src = (kdir / source_name).read_text()
             opts = [f"-I{kdir}", "-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in sorted(defines.items())]
             try:
