@@ -35,14 +35,15 @@ def parse_args(argv):
     p.add_argument("--dense", action="store_true", help="the dense-throughput ceiling (bench/dense.py)")
     p.add_argument("--plots", action="store_true", help="PNG plots of the k sweep and Table V (bench/plots.py)")
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
-    p.add_argument("--lanes", type=int, choices=(1, 8), default=None,
-                   help="samples per vector step in the kernel (default: chosen by device type)")
+    p.add_argument("--lanes", type=int, choices=(1, 8, 16), default=None,
+                   help="samples per vector step in the kernel (default: 8 on CPU devices, 1 elsewhere)")
     p.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
                    help="pixels per list tile side (default 2, the paper's)")
     p.add_argument("--tile-peer", type=int, choices=(4, 8), default=None,
                    help="also time this list tile size at k, as a ratio against --tile-size in the same run")
-    p.add_argument("--lanes-peer", action="store_true",
-                   help="also time one sample per step (lanes = 1) at k, as a ratio in the same run")
+    p.add_argument("--lanes-peer", type=int, nargs="?", const=1, choices=(1, 8, 16), default=None,
+                   help="also time this many samples per step at k (alone: 1, one sample per step), as a ratio "
+                        "in the same run")
     p.add_argument("--vtk-peer", action="store_true",
                    help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
     return p.parse_args(argv)
@@ -88,8 +89,8 @@ def main(argv=None):
                           f"{1 / mean_over_views(recs, ('frame_seconds', 'median')):.2f} fps "
                           f"({time.perf_counter() - t:.0f} s)")
         peers = []
-        if args.lanes_peer and renderer.lanes != 1:
-            peers.append(("lanes_peer", {"lanes": 1, "tile_size": args.tile_size}))
+        if args.lanes_peer is not None and renderer.lanes != args.lanes_peer:
+            peers.append(("lanes_peer", {"lanes": args.lanes_peer, "tile_size": args.tile_size}))
         if args.tile_peer and args.tile_peer != args.tile_size:
             peers.append(("tile_peer", {"lanes": args.lanes, "tile_size": args.tile_peer}))
         for key, options in peers:

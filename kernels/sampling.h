@@ -5,8 +5,8 @@
 // that cannot contribute. Plain operators instead of fmin/clamp/floor: on PoCL's CPU device those
 // builtins are not inlined.
 // Build options: BLEND (0 composite, 1 maximum, 2 minimum intensity), SHADING (0/1), JITTER (0/1),
-// PREINT (0/1: composite pre-integrated segments between consecutive samples), LANES (1, or 8:
-// march 8 consecutive samples of a ray at once in vector lanes, for CPU devices).
+// PREINT (0/1: composite pre-integrated segments between consecutive samples), LANES (1, or 8 or
+// 16: march that many consecutive samples of a ray at once in vector lanes, for CPU devices).
 #include "layout.h"
 
 #ifndef BLEND
@@ -266,31 +266,56 @@ inline int pi_leave(Ray* r, int i, int i_last, float delta, float ert, __constan
 }
 #endif
 
-#if LANES == 8
-// Eight consecutive samples of one ray in vector lanes. PoCL does not vectorise the per-ray loops
-// across work-items (they diverge), so the SIMD is explicit and along the ray instead.
-#if defined(__clang__)
-#define TO_FLOAT8(v) __builtin_convertvector((v), float8)
-#define TO_INT8(v) __builtin_convertvector((v), int8)
-#define TO_UINT8(v) __builtin_convertvector((v), uint8)
-#if defined(__AVX2__)
-#define SQRT8(v) __builtin_ia32_sqrtps256(v)    // sqrt(float8) is an out-of-line library call on PoCL
+#if LANES > 1
+// LANES (8 or 16) consecutive samples of one ray in vector lanes. PoCL does not vectorise the
+// per-ray loops across work-items (they diverge), so the SIMD is explicit and along the ray instead.
+// laneF/laneI/laneU: one float/int/uint per lane; 16 lanes take a zmm register where built for
+// AVX-512, two ymm halves where only for AVX2.
+#if LANES == 16
+typedef float16 laneF;
+typedef int16 laneI;
+typedef uint16 laneU;
+#define AS_LANEF(v) as_float16(v)
+#define LANE_IDS ((int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
+#elif LANES == 8
+typedef float8 laneF;
+typedef int8 laneI;
+typedef uint8 laneU;
+#define AS_LANEF(v) as_float8(v)
+#define LANE_IDS ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
 #else
-#define SQRT8(v) sqrt(v)
+#error "LANES must be 1, 8 or 16"
 #endif
+#define ALL_LANES ((1u << LANES) - 1u)
+
+#if defined(__clang__)
+#define TO_LANEF(v) __builtin_convertvector((v), laneF)
+#define TO_LANEI(v) __builtin_convertvector((v), laneI)
+#define TO_LANEU(v) __builtin_convertvector((v), laneU)
+#elif LANES == 16
+#define TO_LANEF(v) convert_float16(v)
+#define TO_LANEI(v) convert_int16_rtz(v)
+#define TO_LANEU(v) convert_uint16(v)
 #else
-#define TO_FLOAT8(v) convert_float8(v)
-#define TO_INT8(v) convert_int8_rtz(v)
-#define TO_UINT8(v) convert_uint8(v)
-#define SQRT8(v) sqrt(v)
+#define TO_LANEF(v) convert_float8(v)
+#define TO_LANEI(v) convert_int8_rtz(v)
+#define TO_LANEU(v) convert_uint8(v)
+#endif
+// sqrt(laneF) is an out-of-line library call on PoCL.
+#if defined(__clang__) && defined(__AVX2__) && LANES == 16
+#define SQRT_LANES(v) ((float16)(__builtin_ia32_sqrtps256((v).lo), __builtin_ia32_sqrtps256((v).hi)))
+#elif defined(__clang__) && defined(__AVX2__)
+#define SQRT_LANES(v) __builtin_ia32_sqrtps256(v)
+#else
+#define SQRT_LANES(v) sqrt(v)
 #endif
 
 // A cell corner pair (x, x+1) for each lane.
 typedef struct {
-    float8 lo, hi;
+    laneF lo, hi;
 } CornerPairs;
 
-// PoCL left density_pairs out of line (a struct of two float8 through memory per call): inlining the
+// PoCL left density_pairs out of line (a struct of two laneF through memory per call): inlining the
 // lane helpers measured 0.77x the Phase II time of bonsai 1024^2 far. Only for x86: forced inlining
 // at -O0 emits an LLVM intrinsic that Oclgrind's interpreter lacks.
 #if defined(__AVX2__)
@@ -300,59 +325,74 @@ typedef struct {
 #endif
 
 #if defined(__AVX2__)
-// One AVX2 gather of eight dwords at byte offsets `off` from p loads both corners of a pair for
-// every lane: half the loads of eight element reads, and no per-lane inserts. x86 reads unaligned
-// dwords; the host builds LANES 8 only for CPU devices.
-#define GATHER_DWORDS(p, off) __builtin_ia32_gatherd_d256((int8)0, (const int*)(ulong)(p), (off), (int8)(-1), 1)
+// One gather of a dword per lane at byte offsets `off` from p loads both corners of a pair for
+// every lane: half the loads of element reads, and no per-lane inserts. x86 reads unaligned
+// dwords; the host builds LANES > 1 only for CPU devices.
+#define GATHER8(p, off) __builtin_ia32_gatherd_d256((int8)0, (const int*)(ulong)(p), (off), (int8)(-1), 1)
+#if LANES == 16 && defined(__AVX512F__)
+#define GATHER_DWORDS(p, off) __builtin_ia32_gathersiv16si((int16)0, (const int*)(ulong)(p), (off), (ushort)0xffff, 1)
+#elif LANES == 16
+#define GATHER_DWORDS(p, off) ((int16)(GATHER8(p, (off).lo), GATHER8(p, (off).hi)))
+#else
+#define GATHER_DWORDS(p, off) GATHER8(p, off)
+#endif
 #endif
 
 // Lane masks as bits (lane n -> bit n), the number of bits set and the lowest one: x86 instructions
-// where built for AVX2, bit arithmetic on 8-bit masks elsewhere (Oclgrind lacks the LLVM intrinsics
-// that __builtin_popcount and __builtin_ctz become).
+// where built for AVX2, bit arithmetic elsewhere (Oclgrind lacks the LLVM intrinsics that
+// __builtin_popcount and __builtin_ctz become).
 #if defined(__AVX2__)
-#define LANE_BITS(m) ((uint)__builtin_ia32_movmskps256(as_float8(m)))
+#define BITS8(m) ((uint)__builtin_ia32_movmskps256(as_float8(m)))
 #define POPCOUNT(b) ((uint)__builtin_popcount(b))
 #define CTZ(b) __builtin_ctz(b)
 #else
-#define LANE_BITS(m) ((uint)(((m).s0 & 1) | ((m).s1 & 2) | ((m).s2 & 4) | ((m).s3 & 8) | ((m).s4 & 16) | \
-                             ((m).s5 & 32) | ((m).s6 & 64) | ((m).s7 & 128)))
-inline uint popcount8(uint b)
+#define BITS8(m) ((uint)(((m).s0 & 1) | ((m).s1 & 2) | ((m).s2 & 4) | ((m).s3 & 8) | ((m).s4 & 16) | \
+                         ((m).s5 & 32) | ((m).s6 & 64) | ((m).s7 & 128)))
+inline uint popcount16(uint b)
 {
-    b = b - ((b >> 1) & 0x55u);
-    b = (b & 0x33u) + ((b >> 2) & 0x33u);
-    return (b + (b >> 4)) & 0x0fu;
+    b = b - ((b >> 1) & 0x5555u);
+    b = (b & 0x3333u) + ((b >> 2) & 0x3333u);
+    b = (b + (b >> 4)) & 0x0f0fu;
+    return (b + (b >> 8)) & 0x1fu;
 }
-#define POPCOUNT(b) popcount8(b)
-#define CTZ(b) ((int)popcount8(((b) & (0u - (b))) - 1u))
+#define POPCOUNT(b) popcount16(b)
+#define CTZ(b) ((int)popcount16(((b) & (0u - (b))) - 1u))
 #endif
 
-#define LANE_READS(P, o, k) (float8)((float)P[o.s0 + (k)], (float)P[o.s1 + (k)], (float)P[o.s2 + (k)], \
+#define READS8(P, o, k) (float8)((float)P[o.s0 + (k)], (float)P[o.s1 + (k)], (float)P[o.s2 + (k)], \
     (float)P[o.s3 + (k)], (float)P[o.s4 + (k)], (float)P[o.s5 + (k)], (float)P[o.s6 + (k)], (float)P[o.s7 + (k)])
+#if LANES == 16
+#define LANE_BITS(m) (BITS8((m).lo) | (BITS8((m).hi) << 8))
+#define LANE_READS(P, o, k) ((float16)(READS8(P, (o).lo, k), READS8(P, (o).hi, k)))
+#else
+#define LANE_BITS(m) BITS8(m)
+#define LANE_READS(P, o, k) READS8(P, o, k)
+#endif
 
 // Densities at vertex offsets o + row and o + row + 1 of a brick; element reads unless gather_safe
 // (GATHER_SAFE below).
-LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int row, int gather_safe)
+LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, laneI o, int row, int gather_safe)
 {
     CornerPairs p;
 #if defined(__AVX2__)
     if (gather_safe) {
         const DENSITY_T minus_one = (DENSITY_T)-1;
         if (sizeof(DENSITY_T) == 4) {    // float
-            p.lo = as_float8(GATHER_DWORDS(D, (o + row) * 4));
-            p.hi = as_float8(GATHER_DWORDS(D, (o + row + 1) * 4));
+            p.lo = AS_LANEF(GATHER_DWORDS(D, (o + row) * 4));
+            p.hi = AS_LANEF(GATHER_DWORDS(D, (o + row + 1) * 4));
         } else if (sizeof(DENSITY_T) == 2) {
-            int8 g = GATHER_DWORDS(D, (o + row) * 2);
+            laneI g = GATHER_DWORDS(D, (o + row) * 2);
             if (minus_one < (DENSITY_T)0) {   // short: sign-extend each half
-                p.lo = TO_FLOAT8((g << 16) >> 16);
-                p.hi = TO_FLOAT8(g >> 16);
+                p.lo = TO_LANEF((g << 16) >> 16);
+                p.hi = TO_LANEF(g >> 16);
             } else {
-                p.lo = TO_FLOAT8(g & 0xffff);
-                p.hi = TO_FLOAT8((g >> 16) & 0xffff);
+                p.lo = TO_LANEF(g & 0xffff);
+                p.hi = TO_LANEF((g >> 16) & 0xffff);
             }
         } else {
-            int8 g = GATHER_DWORDS(D, o + row);
-            p.lo = TO_FLOAT8(g & 0xff);
-            p.hi = TO_FLOAT8((g >> 8) & 0xff);
+            laneI g = GATHER_DWORDS(D, o + row);
+            p.lo = TO_LANEF(g & 0xff);
+            p.hi = TO_LANEF((g >> 8) & 0xff);
         }
         return p;
     }
@@ -363,13 +403,13 @@ LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, int8 o, int r
 }
 
 // Gradient steps at vertex offsets o + row and o + row + 1 (ushort: a dword covers the pair exactly).
-LANE_HELPER CornerPairs gradient_pairs(__global const GRAD_T* G, int8 o, int row)
+LANE_HELPER CornerPairs gradient_pairs(__global const GRAD_T* G, laneI o, int row)
 {
     CornerPairs p;
 #if defined(__AVX2__)
-    int8 g = GATHER_DWORDS(G, (o + row) * 2);
-    p.lo = TO_FLOAT8(g & 0xffff);
-    p.hi = TO_FLOAT8((g >> 16) & 0xffff);
+    laneI g = GATHER_DWORDS(G, (o + row) * 2);
+    p.lo = TO_LANEF(g & 0xffff);
+    p.hi = TO_LANEF((g >> 16) & 0xffff);
 #else
     p.lo = LANE_READS(G, o, row);
     p.hi = LANE_READS(G, o, row + 1);
@@ -378,76 +418,75 @@ LANE_HELPER CornerPairs gradient_pairs(__global const GRAD_T* G, int8 o, int row
 }
 
 // Trilinear interpolation from the four corner pairs (rows y, y+1 at z and z+1) of each lane's cell.
-LANE_HELPER float8 lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01, CornerPairs r11,
-                          float8 fx, float8 fy, float8 fz)
+LANE_HELPER laneF lerp3_lanes(CornerPairs r00, CornerPairs r10, CornerPairs r01, CornerPairs r11,
+                          laneF fx, laneF fy, laneF fz)
 {
-    float8 a = r00.lo + fx * (r00.hi - r00.lo);
-    float8 b = r10.lo + fx * (r10.hi - r10.lo);
-    float8 c = r01.lo + fx * (r01.hi - r01.lo);
-    float8 d = r11.lo + fx * (r11.hi - r11.lo);
-    float8 e = a + fy * (b - a);
-    float8 f = c + fy * (d - c);
+    laneF a = r00.lo + fx * (r00.hi - r00.lo);
+    laneF b = r10.lo + fx * (r10.hi - r10.lo);
+    laneF c = r01.lo + fx * (r01.hi - r01.lo);
+    laneF d = r11.lo + fx * (r11.hi - r11.lo);
+    laneF e = a + fy * (b - a);
+    laneF f = c + fy * (d - c);
     return e + fz * (f - e);
 }
 
 // cell_of_sample for samples i..i+7: each lane's cell in the subcube, its first vertex in the brick
 // (o) and the position in the cell.
 typedef struct {
-    int8 i, x, y, z, o;
-    float8 fx, fy, fz;
+    laneI i, x, y, z, o;
+    laneF fx, fy, fz;
 } LaneCells;
 
 // The subcube box of each lane (a step may run from one subcube into the next ones).
 typedef struct {
-    float8 lx, ly, lz;
-    int8 nx, ny, nz;
+    laneF lx, ly, lz;
+    laneI nx, ny, nz;
 } LaneBoxes;
 
-#define LANE_IDS ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
 
 // Lanes from `first` on in box b.
 LANE_HELPER void lane_boxes_from(LaneBoxes* l, SubcubeBox b, int first)
 {
-    const int8 in_b = LANE_IDS >= first;
-    l->lx = in_b ? (float8)b.lx : l->lx;
-    l->ly = in_b ? (float8)b.ly : l->ly;
-    l->lz = in_b ? (float8)b.lz : l->lz;
-    l->nx = in_b ? (int8)b.nx : l->nx;
-    l->ny = in_b ? (int8)b.ny : l->ny;
-    l->nz = in_b ? (int8)b.nz : l->nz;
+    const laneI in_b = LANE_IDS >= first;
+    l->lx = in_b ? (laneF)b.lx : l->lx;
+    l->ly = in_b ? (laneF)b.ly : l->ly;
+    l->lz = in_b ? (laneF)b.lz : l->lz;
+    l->nx = in_b ? (laneI)b.nx : l->nx;
+    l->ny = in_b ? (laneI)b.ny : l->ny;
+    l->nz = in_b ? (laneI)b.nz : l->nz;
 }
 
 LANE_HELPER LaneBoxes lane_box(SubcubeBox a)
 {
     LaneBoxes l;
-    l.lx = (float8)a.lx;
-    l.ly = (float8)a.ly;
-    l.lz = (float8)a.lz;
-    l.nx = (int8)a.nx;
-    l.ny = (int8)a.ny;
-    l.nz = (int8)a.nz;
+    l.lx = (laneF)a.lx;
+    l.ly = (laneF)a.ly;
+    l.lz = (laneF)a.lz;
+    l.nx = (laneI)a.nx;
+    l.ny = (laneI)a.ny;
+    l.nz = (laneI)a.nz;
     return l;
 }
 
 LANE_HELPER LaneCells lane_cells(Ray* r, LaneBoxes box, int i, float delta)
 {
-    const float8 fnx = TO_FLOAT8(box.nx), fny = TO_FLOAT8(box.ny), fnz = TO_FLOAT8(box.nz);
+    const laneF fnx = TO_LANEF(box.nx), fny = TO_LANEF(box.ny), fnz = TO_LANEF(box.nz);
     LaneCells c;
-    c.i = (int8)(i, i + 1, i + 2, i + 3, i + 4, i + 5, i + 6, i + 7);
-    float8 t = (TO_FLOAT8(c.i) + JIT(r)) * delta;
-    float8 qx = r->ox + t * r->dx - box.lx, qy = r->oy + t * r->dy - box.ly, qz = r->oz + t * r->dz - box.lz;
+    c.i = i + LANE_IDS;
+    laneF t = (TO_LANEF(c.i) + JIT(r)) * delta;
+    laneF qx = r->ox + t * r->dx - box.lx, qy = r->oy + t * r->dy - box.ly, qz = r->oz + t * r->dz - box.lz;
     qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
     qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
     qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
-    c.x = TO_INT8(qx);
-    c.y = TO_INT8(qy);
-    c.z = TO_INT8(qz);
+    c.x = TO_LANEI(qx);
+    c.y = TO_LANEI(qy);
+    c.z = TO_LANEI(qz);
     c.x = c.x > box.nx - 1 ? box.nx - 1 : c.x;
     c.y = c.y > box.ny - 1 ? box.ny - 1 : c.y;
     c.z = c.z > box.nz - 1 ? box.nz - 1 : c.z;
-    c.fx = qx - TO_FLOAT8(c.x);
-    c.fy = qy - TO_FLOAT8(c.y);
-    c.fz = qz - TO_FLOAT8(c.z);
+    c.fx = qx - TO_LANEF(c.x);
+    c.fy = qy - TO_LANEF(c.y);
+    c.fz = qz - TO_LANEF(c.z);
     c.o = (c.z * BRICK_SIDE + c.y) * BRICK_SIDE + c.x;
     return c;
 }
@@ -457,7 +496,7 @@ LANE_HELPER LaneCells lane_cells(Ray* r, LaneBoxes box, int i, float delta)
 #define GATHER_SAFE(brick, fp) (sizeof(DENSITY_T) > 1 || (brick) != (fp)->last_brick)
 
 // Trilinear density of each lane's sample.
-LANE_HELPER float8 lane_density(__global const DENSITY_T* D0, LaneCells c, int gather_safe)
+LANE_HELPER laneF lane_density(__global const DENSITY_T* D0, LaneCells c, int gather_safe)
 {
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     return lerp3_lanes(density_pairs(D0, c.o, 0, gather_safe), density_pairs(D0, c.o, Y, gather_safe),
@@ -466,7 +505,7 @@ LANE_HELPER float8 lane_density(__global const DENSITY_T* D0, LaneCells c, int g
 }
 
 // Gradient magnitude of each lane's sample, world units (gradient_in_cell per lane).
-LANE_HELPER float8 lane_gradient(__global const GRAD_T* G0, LaneCells c, __constant FrameParams* fp)
+LANE_HELPER laneF lane_gradient(__global const GRAD_T* G0, LaneCells c, __constant FrameParams* fp)
 {
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     return lerp3_lanes(gradient_pairs(G0, c.o, 0), gradient_pairs(G0, c.o, Y), gradient_pairs(G0, c.o, Z),
@@ -504,22 +543,22 @@ LANE_HELPER void lane_acc_flush(Ray* r, LaneAcc* a)
     a->trav = 0;
 }
 
-// One step of eight samples c.i (lanes whose bit is in in_range), with the same arithmetic per
+// One step of LANES samples c.i (lanes whose bit is in in_range), with the same arithmetic per
 // sample as march_subcube's one-sample loop and compositing in sample order, so the image and the
 // counters are the same. mask_lo/hi: the leaf mask words of each lane's subcube. D0/G0: the brick the
 // offsets c.o count from. Returns 1 once the ray is opaque.
-LANE_HELPER int composite_step(Ray* r, LaneAcc* acc, LaneCells c, uint8 mask_lo, uint8 mask_hi, uint in_range,
+LANE_HELPER int composite_step(Ray* r, LaneAcc* acc, LaneCells c, laneU mask_lo, laneU mask_hi, uint in_range,
                                __global const DENSITY_T* D0, __global const GRAD_T* G0, int gather_safe,
                                float ert, __constant FrameParams* fp, __global const float* table)
 {
-    const int8 x = c.x, y = c.y, z = c.z;
-    const float8 fx = c.fx, fy = c.fy, fz = c.fz;
+    const laneI x = c.x, y = c.y, z = c.z;
+    const laneF fx = c.fx, fy = c.fy, fz = c.fz;
     const int Y = BRICK_SIDE, Z = BRICK_SIDE * BRICK_SIDE;
     const float nd1 = (float)(fp->nd - 1), ng1 = (float)(fp->ng - 1);
     // Leaf-mask test; lanes out of range never composite.
-    int8 leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
-    uint8 word = leaf < 32 ? mask_lo : mask_hi;
-    int8 hit = ((word >> TO_UINT8(leaf & 31)) & 1u) != 0u;
+    laneI leaf = ((z >> 1) * HALF_SUBCUBE + (y >> 1)) * HALF_SUBCUBE + (x >> 1);
+    laneU word = leaf < 32 ? mask_lo : mask_hi;
+    laneI hit = ((word >> TO_LANEU(leaf & 31)) & 1u) != 0u;
     const uint live = LANE_BITS(hit) & in_range;
     if (!live) {
         acc->trav += POPCOUNT(in_range);
@@ -528,31 +567,31 @@ LANE_HELPER int composite_step(Ray* r, LaneAcc* acc, LaneCells c, uint8 mask_lo,
     // The corner pairs stay for shading, which differentiates the same trilinear reconstruction.
     const CornerPairs c00 = density_pairs(D0, c.o, 0, gather_safe), c10 = density_pairs(D0, c.o, Y, gather_safe);
     const CornerPairs c01 = density_pairs(D0, c.o, Z, gather_safe), c11 = density_pairs(D0, c.o, Z + Y, gather_safe);
-    float8 d = lerp3_lanes(c00, c10, c01, c11, fx, fy, fz);
-    float8 g = lane_gradient(G0, c, fp);
+    laneF d = lerp3_lanes(c00, c10, c01, c11, fx, fy, fz);
+    laneF g = lane_gradient(G0, c, fp);
     // tf_entry, per lane
-    float8 xd = (d - fp->density_lo) * fp->density_scale;
-    float8 xg = (g - fp->gradient_lo) * fp->gradient_scale;
+    laneF xd = (d - fp->density_lo) * fp->density_scale;
+    laneF xg = (g - fp->gradient_lo) * fp->gradient_scale;
     xd = xd < 0.0f ? 0.0f : (xd > nd1 ? nd1 : xd);
     xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
-    const int8 entry = (TO_INT8(xd) * fp->ng + TO_INT8(xg)) * 4;
+    const laneI entry = (TO_LANEI(xd) * fp->ng + TO_LANEI(xg)) * 4;
 #if SHADING
     // march_subcube's headlight shading, per lane (v000 = c00.lo, v001 = c00.hi, v010 = c10.lo, ...).
-    float8 ax = c00.hi - c00.lo, bx = c10.hi - c10.lo, cx_ = c01.hi - c01.lo, dx_ = c11.hi - c11.lo;
-    float8 ex = ax + fy * (bx - ax), gx_ = ex + fz * ((cx_ + fy * (dx_ - cx_)) - ex);
-    float8 ay = c10.lo - c00.lo, by = c10.hi - c00.hi, cy_ = c11.lo - c01.lo, dy_ = c11.hi - c01.hi;
-    float8 ey = ay + fx * (by - ay), gy_ = ey + fz * ((cy_ + fx * (dy_ - cy_)) - ey);
-    float8 az = c01.lo - c00.lo, bz = c01.hi - c00.hi, cz_ = c11.lo - c10.lo, dz_ = c11.hi - c10.hi;
-    float8 ez = az + fx * (bz - az), gz_ = ez + fy * ((cz_ + fx * (dz_ - cz_)) - ez);
+    laneF ax = c00.hi - c00.lo, bx = c10.hi - c10.lo, cx_ = c01.hi - c01.lo, dx_ = c11.hi - c11.lo;
+    laneF ex = ax + fy * (bx - ax), gx_ = ex + fz * ((cx_ + fy * (dx_ - cx_)) - ex);
+    laneF ay = c10.lo - c00.lo, by = c10.hi - c00.hi, cy_ = c11.lo - c01.lo, dy_ = c11.hi - c01.hi;
+    laneF ey = ay + fx * (by - ay), gy_ = ey + fz * ((cy_ + fx * (dy_ - cy_)) - ey);
+    laneF az = c01.lo - c00.lo, bz = c01.hi - c00.hi, cz_ = c11.lo - c10.lo, dz_ = c11.hi - c10.hi;
+    laneF ez = az + fx * (bz - az), gz_ = ez + fy * ((cz_ + fx * (dz_ - cz_)) - ez);
     gx_ /= fp->spacing[0];
     gy_ /= fp->spacing[1];
     gz_ /= fp->spacing[2];
-    float8 gg = gx_ * gx_ + gy_ * gy_ + gz_ * gz_;
-    float8 ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / SQRT8(gg);
+    laneF gg = gx_ * gx_ + gy_ * gy_ + gz_ * gz_;
+    laneF ndl = (gx_ * r->lx + gy_ * r->ly + gz_ * r->lz) / SQRT_LANES(gg);
     ndl = ndl < 0.0f ? -ndl : ndl;
     ndl = gg > 1e-20f ? ndl : 1.0f;
     const float n_ = fp->shininess;
-    union { float8 v; float a[8]; } lit_lane, spec_lane;
+    union { laneF v; float a[LANES]; } lit_lane, spec_lane;
     lit_lane.v = fp->ambient + fp->diffuse * ndl;
     spec_lane.v = fp->specular * (ndl / (n_ - n_ * ndl + ndl));
 #define SHADE(n) \
@@ -570,7 +609,7 @@ LANE_HELPER int composite_step(Ray* r, LaneAcc* acc, LaneCells c, uint8 mask_lo,
     // next). Lanes in range that miss the leaf mask are traversal steps, up to the lane where the
     // ray turns opaque; lanes after it are not counted, as in the one-sample loop. Walking the set
     // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
-    union { int8 v; int a[8]; } entry_lane;
+    union { laneI v; int a[LANES]; } entry_lane;
     entry_lane.v = entry;
     uint todo = live, counted = in_range;
     while (todo) {
@@ -592,17 +631,17 @@ LANE_HELPER int composite_step(Ray* r, LaneAcc* acc, LaneCells c, uint8 mask_lo,
     return 0;
 }
 
-// march_subcube's loop for a brick, eight samples per step.
+// march_subcube's loop for a brick, LANES samples per step.
 inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const DENSITY_T* D0,
                              __global const GRAD_T* G0, int gather_safe, int ia, int ib, float delta,
                              float ert, __constant FrameParams* fp, __global const float* table)
 {
     LaneAcc acc;
     lane_acc_load(r, &acc);
-    const uint8 mask_lo = (uint8)(uint)mask, mask_hi = (uint8)(uint)(mask >> 32);
+    const laneU mask_lo = (laneU)(uint)mask, mask_hi = (laneU)(uint)(mask >> 32);
     const LaneBoxes boxes = lane_box(box);
     int opaque = 0;
-    for (int i = ia; i <= ib && !opaque; i += 8) {
+    for (int i = ia; i <= ib && !opaque; i += LANES) {
         const LaneCells c = lane_cells(r, boxes, i, delta);
         opaque = composite_step(r, &acc, c, mask_lo, mask_hi, LANE_BITS(c.i <= ib), D0, G0, gather_safe, ert, fp,
                                 table);
@@ -611,7 +650,7 @@ inline int march_brick_lanes(Ray* r, SubcubeBox box, ulong mask, __global const 
     return opaque;
 }
 
-// project_subcube's loop for a brick, eight samples per step. The sequential loop keeps the first
+// project_subcube's loop for a brick, LANES samples per step. The sequential loop keeps the first
 // sample that beats the extreme so far; per step that is the first lane holding the step's extreme,
 // when it beats the extreme so far, so the result is the same.
 inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T* D0, __global const GRAD_T* G0,
@@ -619,12 +658,17 @@ inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T
 {
     const float none = BLEND == 1 ? -INFINITY : INFINITY;
     const LaneBoxes boxes = lane_box(box);
-    for (int i = ia; i <= ib; i += 8) {
+    for (int i = ia; i <= ib; i += LANES) {
         const LaneCells c = lane_cells(r, boxes, i, delta);
-        float8 d = lane_density(D0, c, gather_safe);
+        laneF d = lane_density(D0, c, gather_safe);
         d = c.i <= ib ? d : none;
-        r->comp += ib - i + 1 < 8 ? ib - i + 1 : 8;
-        float4 h = BLEND == 1 ? (d.lo > d.hi ? d.lo : d.hi) : (d.lo < d.hi ? d.lo : d.hi);
+        r->comp += ib - i + 1 < LANES ? ib - i + 1 : LANES;
+#if LANES == 16
+        float8 h8 = BLEND == 1 ? (d.lo > d.hi ? d.lo : d.hi) : (d.lo < d.hi ? d.lo : d.hi);
+#else
+        float8 h8 = d;
+#endif
+        float4 h = BLEND == 1 ? (h8.lo > h8.hi ? h8.lo : h8.hi) : (h8.lo < h8.hi ? h8.lo : h8.hi);
         float2 q = BLEND == 1 ? (h.lo > h.hi ? h.lo : h.hi) : (h.lo < h.hi ? h.lo : h.hi);
         float extreme = BLEND == 1 ? (q.x > q.y ? q.x : q.y) : (q.x < q.y ? q.x : q.y);
         if (BLEND == 1 ? extreme > r->best_d : extreme < r->best_d) {
@@ -636,6 +680,10 @@ inline void project_brick_lanes(Ray* r, SubcubeBox box, __global const DENSITY_T
             }
             FIRST_EXTREME(s0) FIRST_EXTREME(s1) FIRST_EXTREME(s2) FIRST_EXTREME(s3)
             FIRST_EXTREME(s4) FIRST_EXTREME(s5) FIRST_EXTREME(s6) FIRST_EXTREME(s7)
+#if LANES == 16
+            FIRST_EXTREME(s8) FIRST_EXTREME(s9) FIRST_EXTREME(sa) FIRST_EXTREME(sb)
+            FIRST_EXTREME(sc) FIRST_EXTREME(sd) FIRST_EXTREME(se) FIRST_EXTREME(sf)
+#endif
 #undef FIRST_EXTREME
         }
     }
@@ -673,22 +721,26 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
-#if LANES == 8 && !PREINT
+#if LANES > 1 && !PREINT
     return march_brick_lanes(r, box, mask, D0, G0, GATHER_SAFE(brick, fp), ia, ib, delta, ert, fp, table);
-#elif LANES == 8
-    // Densities and gradients of 8 samples per step in the lanes; each segment then composites in
-    // order through pi_sample, as the one-sample loop below does.
+#elif LANES > 1
+    // Densities and gradients of LANES samples per step in the lanes; each segment then composites
+    // in order through pi_sample, as the one-sample loop below does.
     {
         const LaneBoxes boxes = lane_box(box);
         const int gather_safe = GATHER_SAFE(brick, fp);
-        for (int i = ia; i <= ib; i += 8) {
+        for (int i = ia; i <= ib; i += LANES) {
             const LaneCells c = lane_cells(r, boxes, i, delta);
-            const float8 d = lane_density(D0, c, gather_safe), g = lane_gradient(G0, c, fp);
+            const laneF d = lane_density(D0, c, gather_safe), g = lane_gradient(G0, c, fp);
 #define SEGMENT_LANE(n, s) \
             if (i + n <= ib && pi_sample(r, i + n, d.s, g.s, delta, ert, fp, VOLUME_ARGS, table)) \
                 return 1;
             SEGMENT_LANE(0, s0) SEGMENT_LANE(1, s1) SEGMENT_LANE(2, s2) SEGMENT_LANE(3, s3)
             SEGMENT_LANE(4, s4) SEGMENT_LANE(5, s5) SEGMENT_LANE(6, s6) SEGMENT_LANE(7, s7)
+#if LANES == 16
+            SEGMENT_LANE(8, s8) SEGMENT_LANE(9, s9) SEGMENT_LANE(10, sa) SEGMENT_LANE(11, sb)
+            SEGMENT_LANE(12, sc) SEGMENT_LANE(13, sd) SEGMENT_LANE(14, se) SEGMENT_LANE(15, sf)
+#endif
 #undef SEGMENT_LANE
         }
         return 0;
@@ -758,12 +810,12 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     return 0;
 }
 
-#if LANES == 8 && !PREINT
+#if LANES > 1 && !PREINT
 // How far apart (in bricks) the bricks of one step may be: the gathers take 32-bit byte offsets
 // from the step's first brick.
 #define STEP_BRICK_REACH ((int)(0x7fffffff / (BRICK_VERTS * 4)) - 1)
 
-// walk_subcubes with 8-sample steps that run on into the next subcubes: a subcube's last, partial
+// walk_subcubes with LANES-sample steps that run on into the next subcubes: a subcube's last, partial
 // step takes the first samples of the next ones while they have bricks too, instead of leaving
 // lanes idle (a ray crosses a subcube in about 10 samples). Each sample keeps its own subcube's
 // brick, box and leaf mask, so the samples, the image and the counters equal walk_subcubes'.
@@ -800,17 +852,17 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
         __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
         __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
         LaneBoxes boxes = lane_box(subcube_box(sx, sy, sz, fp));
-        uint8 lo = (uint8)(uint)mask, hi = (uint8)(uint)(mask >> 32);
+        laneU lo = (laneU)(uint)mask, hi = (laneU)(uint)(mask >> 32);
         int gather_safe = GATHER_SAFE(brick, fp);
-        for (; ie - i >= 7 && !opaque; i += 8)
-            opaque = composite_step(r, &acc, lane_cells(r, boxes, i, delta), lo, hi, 0xffu, D0, G0, gather_safe, ert,
+        for (; ie - i >= LANES - 1 && !opaque; i += LANES)
+            opaque = composite_step(r, &acc, lane_cells(r, boxes, i, delta), lo, hi, ALL_LANES, D0, G0, gather_safe, ert,
                                     fp, table);
         if (opaque || i > ie)
             continue;
         // The last step here: its n samples, then those of the next subcubes while they have bricks.
-        int8 offset = 0, last = (int8)ie;
+        laneI offset = 0, last = (laneI)ie;
         int n = ie - i + 1, next = ie + 1;
-        while (n < 8 && next <= ib) {
+        while (n < LANES && next <= ib) {
             int tx, ty, tz;
             const int te = subcube_of_sample(r, next, ib, delta, inv_delta, fp, &tx, &ty, &tz);
             const int sub2 = (tz * fp->grid[1] + ty) * fp->grid[0] + tx;
@@ -825,21 +877,21 @@ inline int walk_subcubes_lanes(Ray* r, int ia, int ib, float delta, float inv_de
             // (Plain comparisons: abs() is an out-of-line call on PoCL, once per subcube crossed here.)
             if (brick2 < 0 || brick2 - brick > STEP_BRICK_REACH || brick - brick2 > STEP_BRICK_REACH)
                 break;
-            const int8 in_next = LANE_IDS >= n;
+            const laneI in_next = LANE_IDS >= n;
             lane_boxes_from(&boxes, subcube_box(tx, ty, tz, fp), n);
-            offset = in_next ? (int8)((brick2 - brick) * BRICK_VERTS) : offset;
-            lo = in_next ? (uint8)(uint)mask2 : lo;
-            hi = in_next ? (uint8)(uint)(mask2 >> 32) : hi;
-            last = in_next ? (int8)te : last;
+            offset = in_next ? (laneI)((brick2 - brick) * BRICK_VERTS) : offset;
+            lo = in_next ? (laneU)(uint)mask2 : lo;
+            hi = in_next ? (laneU)(uint)(mask2 >> 32) : hi;
+            last = in_next ? (laneI)te : last;
             gather_safe = gather_safe && GATHER_SAFE(brick2, fp);
             n += te - next + 1;
-            known = n > 8;
+            known = n > LANES;
             next = te + 1;
         }
         LaneCells c = lane_cells(r, boxes, i, delta);
         c.o += offset;
         opaque = composite_step(r, &acc, c, lo, hi, LANE_BITS(c.i <= last), D0, G0, gather_safe, ert, fp, table);
-        i = i + 8 < next ? i + 8 : next;
+        i = i + LANES < next ? i + LANES : next;
     }
     lane_acc_flush(r, &acc);
     return opaque;
@@ -853,7 +905,7 @@ inline int walk_subcubes(Ray* r, int ia, int ib, float delta, float inv_delta, f
                          VOLUME_PARAMS, __global const ulong* subcube_mask,
                          __global const float* table)
 {
-#if LANES == 8 && !PREINT
+#if LANES > 1 && !PREINT
     return walk_subcubes_lanes(r, ia, ib, delta, inv_delta, ert, fp, VOLUME_ARGS, subcube_mask, table);
 #endif
     int i = ia;
@@ -895,7 +947,7 @@ inline void project_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, floa
     const SubcubeBox box = subcube_box(sx, sy, sz, fp);
     __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
     __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
-#if LANES == 8
+#if LANES > 1
     project_brick_lanes(r, box, D0, G0, GATHER_SAFE(brick, fp), ia, ib, delta, fp);
     return;
 #endif

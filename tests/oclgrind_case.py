@@ -11,7 +11,7 @@ to stderr; this script only has to run every kernel on small cases. It renders a
 subcube grid) and k = 0 (image order only) from outside and from inside the volume, and k = 70
 (lists only) from outside, with 2 work-groups racing on the task counter (--compute-units 2);
 renders the other kernel builds this tilecast offers (blend modes, shading, jitter,
-pre-integration, one or eight vector lanes, 8x8 list tiles: whichever Renderer accepts) at k = 3 on a 12x12 image; and runs the layout_probe
+pre-integration, 1, 8 or 16 vector lanes, 8x8 list tiles: whichever Renderer accepts) at k = 3 on a 12x12 image; and runs the layout_probe
 kernel. The images are checked for finiteness and against each other (k must not change pixels);
 "OCLGRIND CASE OK" ends the output.
 
@@ -81,7 +81,7 @@ def run_layout_probe(rt):
     print("layout_probe: " + ", ".join(f"sizeof({k}) = {v}" for k, v in sizes.items()), flush=True)
 
 
-def kernel_variants():
+def kernel_variants(skip_lanes=()):
     """The other builds of the render kernel that this tilecast offers (Renderer keyword arguments,
     detected from its signature): blend modes, shading, jittered starts, pre-integration, lanes,
     list tile size."""
@@ -96,20 +96,20 @@ def kernel_variants():
     if "preintegrated" in params:
         out.append({"preintegrated": True})
     if "lanes" in params:
-        out += [{"lanes": 1}, {"lanes": 8}]
+        out += [{"lanes": n} for n in (1, 8, 16) if n not in skip_lanes]
     if "tile_size" in params:
         out.append({"tile_size": 8})
     return out
 
 
-def run_variants(vol, tf, rt, size):
+def run_variants(vol, tf, rt, size, skip_lanes=()):
     """Each variant once, at k = 3 (the list walk and the beyond-k walk) on a smaller image: Oclgrind
     interprets every instruction, at -O0 with --uninitialized some seconds per render."""
     cam = dict(cameras(vol, size - 4))["close"]
     lo, hi = vol.value_range
     opaque_everywhere = tc.TransferFunction.from_table(   # MinIP sees the (transparent) low densities
         np.tile([0.6, 0.5, 0.4, 0.3], (16, 1)), density_range=(lo, hi), gradient_range=(0.0, 60.0))
-    for opts in kernel_variants():
+    for opts in kernel_variants(skip_lanes):
         r = tc.Renderer(vol, k=3, ert=0.99, step=0.5, cache=False, device=rt, **opts)
         for k in (3,):
             r.k = k
@@ -124,6 +124,8 @@ def main(argv=None):
     ap.add_argument("--device", default="Oclgrind")
     ap.add_argument("--size", type=int, default=16)
     ap.add_argument("--n", type=int, default=12)
+    ap.add_argument("--skip-lanes", type=int, action="append", default=[],
+                    help="leave out this lanes variant (repeatable)")
     args = ap.parse_args(argv)
 
     rt = clrt.Runtime(args.device)
@@ -153,7 +155,7 @@ def main(argv=None):
         for k in sorted(set(images) - {0}):
             err = float(np.abs(images[k] - images[0]).max())
             assert err <= 1e-4, f"{view}: k={k} differs from k=0 by {err}"
-    run_variants(vol, tf, rt, args.size)
+    run_variants(vol, tf, rt, args.size, args.skip_lanes)
     print("OCLGRIND CASE OK", flush=True)
     return 0
 

@@ -122,7 +122,7 @@ def test_block_size_and_quiet(vol_json, tmp_path, capsys):
     assert json.loads((tmp_path / "s.json").read_text())["block_size"] == 16
 
 
-@pytest.mark.parametrize("flag,values,bad", [("--lanes", ("1", "8"), "4"), ("--tile-size", ("2", "8"), "3")])
+@pytest.mark.parametrize("flag,values,bad", [("--lanes", ("1", "8", "16"), "4"), ("--tile-size", ("2", "8"), "3")])
 def test_kernel_choices_give_the_same_png(flag, values, bad, vol_json, tmp_path, capsys):
     """--lanes and --tile-size change how the work is done, not the image; argparse refuses other values."""
     key = flag.lstrip("-").replace("-", "_")
@@ -133,7 +133,7 @@ def test_kernel_choices_give_the_same_png(flag, values, bad, vol_json, tmp_path,
         assert code == 0
         assert json.loads(stats.read_text())[key] == int(value)
         outs.append(png.read_bytes())
-    assert outs[0] == outs[1]
+    assert all(out == outs[0] for out in outs[1:])
     with pytest.raises(SystemExit) as exit_info:
         run(["render", vol_json, "-o", tmp_path / "bad.png", "--no-cache", flag, bad], capsys)
     assert exit_info.value.code == 2 and flag in capsys.readouterr().err
@@ -201,3 +201,28 @@ def test_all_constant_volume_renders(value, tmp_path, capsys):
     assert code == 0, cap.err
     img = np.load(tmp_path / "c.npy.out.npy")
     assert img.shape == (16, 16, 4) and np.isfinite(img).all()
+
+
+def test_lane_choices_match_the_renderer():
+    """The CLIs list --lanes choices literally (building the parser does not import the renderer and
+    pyopencl); they must be the ones Renderer accepts."""
+    import argparse
+    from tilecast.bench.run import parse_args
+    from tilecast.cli import build_parser
+    from tilecast.render import LANE_CHOICES
+
+    def lane_choices(parser):
+        found = []
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    found += lane_choices(sub)
+            elif "--lanes" in action.option_strings:
+                found.append(tuple(action.choices))
+        return found
+
+    assert lane_choices(build_parser()) == [LANE_CHOICES]
+    for value in LANE_CHOICES:
+        assert parse_args(["--lanes", str(value)]).lanes == value
+        assert parse_args(["--lanes-peer", str(value)]).lanes_peer == value
+    assert parse_args(["--lanes-peer"]).lanes_peer == 1 and parse_args([]).lanes_peer is None

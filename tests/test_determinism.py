@@ -273,9 +273,9 @@ LANE_CASES = [  # (volume, subcube, TF, view, k, options): every density type, b
 @pytest.mark.parametrize("vol_name,subcube,tf_name,view,k,options", LANE_CASES,
                          ids=[f"{c[0]}-B{c[1]}-{'-'.join(c[5]) or 'plain'}" for c in LANE_CASES])
 def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, options):
-    """lanes=8 (eight samples per step in vector lanes, AVX2 gathers on x86) does per sample the
-    arithmetic of lanes=1 and composites (or picks the first extreme) in the same order: images and
-    counters must be equal."""
+    """lanes=8 and 16 (8 or 16 samples per step in vector lanes, AVX2 / AVX-512 gathers on x86) do per
+    sample the arithmetic of lanes=1 and composite (or pick the first extreme) in the same order:
+    images and counters must be equal."""
     import scenes
     import tilecast as tc
     from conftest import device_spec
@@ -284,17 +284,18 @@ def test_vector_lanes_give_the_same_image(vol_name, subcube, tf_name, view, k, o
     if vol is None:
         pytest.skip(f"volume {vol_name!r} not available")
     frames = []
-    for lanes in (1, 8):
+    for lanes in (1, 8, 16):
         r = tc.Renderer(vol, k=k, subcube=subcube, ert=0.99, step=0.5, cache=False, device=device_spec(),
                         lanes=lanes, **options)
         assert r.lanes == lanes
         tf = scenes.transfer_function(vol, tf_name)
         frames.append(r.render(tf, scenes.camera(vol, view, 53, 47)))
-    one, eight = frames
+    one = frames[0]
     assert one.stats["compositions"] > 0
-    for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond"):
-        assert one.stats[key] == eight.stats[key], key
-    assert np.array_equal(one.rgba, eight.rgba), float(np.abs(one.rgba - eight.rgba).max())
+    for lanes, other in zip((8, 16), frames[1:]):
+        for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond"):
+            assert one.stats[key] == other.stats[key], (lanes, key)
+        assert np.array_equal(one.rgba, other.rgba), (lanes, float(np.abs(one.rgba - other.rgba).max()))
 
 
 @pytest.mark.parametrize("blend", ["composite", "mip", "minip"])
@@ -312,16 +313,18 @@ def test_vector_lanes_on_bonsai(blend, tmp_path_factory):
         pytest.skip("bonsai is not in ../shared/data")
     vol = tc.load(path)
     cache = tmp_path_factory.getbasetemp() / "bonsai-index"
-    one, eight = (tc.Renderer(vol, k=70, device=device_spec(), cache_dir=cache, lanes=lanes, blend=blend)
-                  for lanes in (1, 8))
+    one, *vectors = (tc.Renderer(vol, k=70, device=device_spec(), cache_dir=cache, lanes=lanes, blend=blend)
+                     for lanes in (1, 8, 16))
     tf = auto_transfer_function(one.index, "boundary")
     for zenith, azimuth, distance in ((15, 12, "far"), (75, 102, "close")):
         cam = tc.Camera.paper_view(vol, zenith=zenith, azimuth=azimuth, distance=distance, width=96, height=80)
-        a, b = one.render(tf, cam), eight.render(tf, cam)
+        a = one.render(tf, cam)
         assert a.stats["compositions"] > 0
-        for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond"):
-            assert a.stats[key] == b.stats[key], (distance, key)
-        assert np.array_equal(a.rgba, b.rgba), float(np.abs(a.rgba - b.rgba).max())
+        for r in vectors:
+            b = r.render(tf, cam)
+            for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond"):
+                assert a.stats[key] == b.stats[key], (r.lanes, distance, key)
+            assert np.array_equal(a.rgba, b.rgba), (r.lanes, float(np.abs(a.rgba - b.rgba).max()))
 
 
 def test_lanes_option():
@@ -333,6 +336,6 @@ def test_lanes_option():
     vol = scenes.volume("shell")
     r = tc.Renderer(vol, cache=False, device=device_spec())
     assert r.lanes == (8 if r.rt.is_cpu else 1)
-    for bad in (0, 2, 4, 16, True, "8", 8.0):
+    for bad in (0, 2, 4, 32, True, "8", 8.0):
         with pytest.raises(RenderOptionError, match="lanes"):
             tc.Renderer(vol, cache=False, device=r.rt, lanes=bad)

@@ -201,9 +201,9 @@ def build_parser():
     r.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
                    help="pixels per side of the screen tiles that get one Phase I block list: 2 (the paper's, "
                         "default) or 4, 8 (less Phase I work; the image is the same)")
-    r.add_argument("--lanes", type=int, choices=(1, 8), default=None,
-                   help="samples of a ray per vector step: 8 (CPU SIMD) or 1 (default: chosen by device type; "
-                        "the image is the same)")
+    r.add_argument("--lanes", type=int, choices=(1, 8, 16), default=None,
+                   help="samples of a ray per vector step: 8 or 16 (CPU SIMD) or 1 (default: 8 on CPU devices, "
+                        "1 elsewhere; the image is the same)")
     r.add_argument("--step", type=float, default=0.5, help="sample step in smallest voxel spacings (default 0.5)")
     r.add_argument("--ert", type=float, default=0.99, help="early ray termination opacity (default 0.99)")
     r.add_argument("--device", default=None, help="OpenCL device: substring of its name or P:D (default: PoCL CPU)")

@@ -18,7 +18,11 @@ from .tasks import geometric_tasks, zorder_tiles
 from .transfer import TransferFunction
 
 FINE = 8                                   # fine (task) tile side in pixels = one work-group
-LANES_CPU = 8                              # samples per vector step on CPU devices (one AVX2 register)
+LANE_CHOICES = (1, 8, 16)                  # samples of a ray per kernel step (kernels/sampling.h LANES)
+# The CPU default: 8 (one AVX2 register). 16 (one AVX-512 register) gives the same image but measured
+# slower here (bonsai at k = 70: 0.74-0.90x the fps, README "Speed options"): per sample it does the
+# same gathers and compositing, and its longer steps idle more lanes at walk ends.
+LANES_CPU = 8
 _C_TYPES = {"uint8": "uchar", "uint16": "ushort", "int16": "short", "float32": "float"}
 
 
@@ -83,9 +87,10 @@ class Renderer:
     tile_size: side in pixels of the screen tiles that Phase I gives one block list each: 2 (the
     paper's), 4 or 8 (one list per kernel work-group tile: far fewer block x tile pairs to deal, the
     same image);
-    lanes: samples of a ray marched at once in vector lanes: 8 (explicit SIMD, for CPU devices, where
-    PoCL does not vectorise per-ray loops), 1 (one sample per step, for GPUs), or None to choose by
-    the device type; the image does not depend on it;
+    lanes: samples of a ray marched at once in vector lanes: 8 or 16 (explicit SIMD, for CPU devices,
+    where PoCL does not vectorise per-ray loops; 16 takes AVX-512 registers where the device has them),
+    1 (one sample per step, for GPUs), or None to choose by the device type (8 on CPUs); the image does
+    not depend on it;
     progress: passed to build_index (a progress-bar wrapper for long preprocessing loops)."""
 
     def __init__(self, volume, k=70, subcube=DEFAULT_SUBCUBE, step=0.5, ert=0.99, epsilon=0.0, device=None,
@@ -95,7 +100,7 @@ class Renderer:
         # Checked before preprocessing, which can take minutes.
         self.tile_size = _check_choice("tile_size", tile_size, TILE_SIZES)
         if lanes is not None:
-            lanes = _check_choice("lanes", lanes, (1, LANES_CPU), "or None")
+            lanes = _check_choice("lanes", lanes, LANE_CHOICES, "or None")
         self.step = _check_positive("step", step)
         self.ert = float(ert)
         if not 0.0 < self.ert <= 1.0:
