@@ -134,10 +134,14 @@ def _rect_sums(rect, weight, rows, tiles_x):
     stride = tiles_x + 1
     size = (rows + 1) * stride
     x0, y0, x1, y1 = rect[:, 0], rect[:, 1] * stride, rect[:, 2] + 1, (rect[:, 3] + 1) * stride
-    diff = (np.bincount(y0 + x0, weight, size) - np.bincount(y0 + x1, weight, size)
-            - np.bincount(y1 + x0, weight, size) + np.bincount(y1 + x1, weight, size))
-    sums = diff.reshape(rows + 1, stride).cumsum(0).cumsum(1)
-    return sums[:rows, :tiles_x].ravel().astype(np.int64)
+    # One bincount of the four signed corners and in-place prefix sums: four bincounts and their
+    # sums cost 2.6x as much on a 2000-block band (the arrays are tiles-sized, the rectangles few).
+    w = weight.astype(np.float64)
+    diff = np.bincount(np.concatenate((y0 + x0, y1 + x1, y0 + x1, y1 + x0)), np.concatenate((w, w, -w, -w)), size)
+    sums = diff.reshape(rows + 1, stride)
+    np.cumsum(sums, axis=0, out=sums)
+    np.cumsum(sums, axis=1, out=sums)
+    return sums[:rows, :tiles_x].astype(np.int64).ravel()
 
 
 def _deal_band(rect, weight, tiles_x, ty0, ty1, k, chunk):
@@ -304,12 +308,12 @@ def build_tile_lists(classification, camera, k, chunk=2048, threads=None, blocks
     # Compact block table holding only listed blocks; ids stay in front-to-back order.
     used = np.zeros(order.size, bool)
     used[entries] = True
-    remap = np.cumsum(used) - 1
+    remap = np.cumsum(used, dtype=np.int32) - 1       # int32: the kernel's entry type, no cast pass
     src_rows = np.flatnonzero(used)
     table = np.zeros(src_rows.size, BLOCK_DTYPE)
     table["lo"], table["hi"] = lo[src_rows], hi[src_rows]
     src = order[src_rows]
     table["kind"] = cand["kind"][src]
     table["weight"] = weight[src_rows]
-    return TileLists(offsets, remap[entries].astype(np.int32), table, tiles_x, tiles_y, k, skipped, tile,
+    return TileLists(offsets, remap[entries], table, tiles_x, tiles_y, k, skipped, tile,
                      tile_weight)
