@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from tilecast.atomic import atomic_write
+from tilecast.render import LANE_CHOICES
 
 from .datasets import PAPER_DATASETS, data_dir, generated, load_dataset
 from .protocol import VIEWS, mean_over_views, measure_views
@@ -35,13 +36,13 @@ def parse_args(argv):
     p.add_argument("--dense", action="store_true", help="the dense-throughput ceiling (bench/dense.py)")
     p.add_argument("--plots", action="store_true", help="PNG plots of the k sweep and Table V (bench/plots.py)")
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
-    p.add_argument("--lanes", type=int, choices=(1, 8, 16), default=None,
+    p.add_argument("--lanes", type=int, choices=LANE_CHOICES, default=None,
                    help="samples per vector step in the kernel (default: 8 on CPU devices, 1 elsewhere)")
     p.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
                    help="pixels per list tile side (default 2, the paper's)")
     p.add_argument("--tile-peer", type=int, choices=(4, 8), default=None,
                    help="also time this list tile size at k, as a ratio against --tile-size in the same run")
-    p.add_argument("--lanes-peer", type=int, nargs="?", const=1, choices=(1, 8, 16), default=None,
+    p.add_argument("--lanes-peer", type=int, nargs="?", const=1, choices=LANE_CHOICES, default=None,
                    help="also time this many samples per step at k (alone: 1, one sample per step), as a ratio "
                         "in the same run")
     p.add_argument("--vtk-peer", action="store_true",

@@ -204,8 +204,8 @@ def test_all_constant_volume_renders(value, tmp_path, capsys):
 
 
 def test_lane_choices_match_the_renderer():
-    """The CLIs list --lanes choices literally (building the parser does not import the renderer and
-    pyopencl); they must be the ones Renderer accepts."""
+    """tilecast's CLI lists --lanes choices literally (building its parser does not import the renderer
+    and pyopencl); they must be the ones Renderer accepts, which tilecast bench takes from the renderer."""
     import argparse
     from tilecast.bench.run import parse_args
     from tilecast.cli import build_parser
