@@ -34,7 +34,7 @@ LANE_HELPER void acc_flush(Ray* r, Acc* a)
 LANE_HELPER int integrate_leaps(Ray* r, Acc* acc, int sub, ulong mask, int i, int ib, float delta, float ert,
                                 SCENE_PARAMS, int* opaque)
 {
-    const float lo = subcube_range[2 * sub], hi = subcube_range[2 * sub + 1];
+    const float lo = SUBCUBE_MIN(sub), hi = SUBCUBE_MAX(sub);
     if (!(BLEND == 1 ? hi <= acc->best_d : lo >= acc->best_d))
         return 0;
     acc->trav++;

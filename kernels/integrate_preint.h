@@ -22,7 +22,7 @@ inline void value_at(Ray* r, int i, float delta, __constant FrameParams* fp, VOL
     const int sub = ((cz >> LOG2_SUBCUBE) * fp->grid[1] + (cy >> LOG2_SUBCUBE)) * fp->grid[0] + (cx >> LOG2_SUBCUBE);
     const int brick = brick_of[sub];
     if (brick < 0) {
-        *d = subcube_range[2 * sub];
+        *d = SUBCUBE_MIN(sub);
         *g = 0.0f;
         return;
     }

@@ -10,10 +10,14 @@
 
 // The volume as the kernels see it: bricks of vertex densities (DENSITY_T) and gradient magnitudes
 // (GRAD_T steps of fp->gradient_unit) for the subcubes that vary, brick ids per subcube (< 0: constant
-// subcube), and per-subcube density min/max (a constant subcube's value is its min).
+// subcube), and per-subcube value ranges: the finest BONO level as the index holds it, SUBCUBE_RANGE_STRIDE
+// floats per subcube of which the first two are the density min and max (a constant subcube's value
+// is its min), bound in place so that no copy of it is made.
 #define VOLUME_PARAMS __global const DENSITY_T* brick_density, __global const GRAD_T* brick_gradient, \
                       __global const int* brick_of, __global const float* subcube_range
 #define VOLUME_ARGS brick_density, brick_gradient, brick_of, subcube_range
+#define SUBCUBE_MIN(sub) subcube_range[SUBCUBE_RANGE_STRIDE * (sub)]
+#define SUBCUBE_MAX(sub) subcube_range[SUBCUBE_RANGE_STRIDE * (sub) + 1]
 // What a walk and its integrator read: the frame, the volume, the TF's leaf masks per subcube and its table.
 #define SCENE_PARAMS __constant FrameParams* fp, VOLUME_PARAMS, __global const ulong* subcube_mask, \
                      __global const float* table

@@ -53,7 +53,7 @@ inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float d
     acc_load(r, &acc);
     int opaque = 0;
     if (brick < 0) {
-        opaque = integrate_constant(r, &acc, subcube_range[2 * sub], ia, ib, delta, ert, SCENE_ARGS);
+        opaque = integrate_constant(r, &acc, SUBCUBE_MIN(sub), ia, ib, delta, ert, SCENE_ARGS);
     } else {
         __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
         __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
@@ -101,7 +101,7 @@ inline int walk_grid(Ray* r, int ia, int ib, float delta, float inv_delta, float
         }
         const int brick = brick_of[sub];
         if (brick < 0) {
-            opaque = integrate_constant(r, &acc, subcube_range[2 * sub], i, ie, delta, ert, SCENE_ARGS);
+            opaque = integrate_constant(r, &acc, SUBCUBE_MIN(sub), i, ie, delta, ert, SCENE_ARGS);
             i = ie + 1;
             continue;
         }

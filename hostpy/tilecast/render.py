@@ -90,8 +90,8 @@ class Renderer:
             "brick_density": self.rt.to_device(idx.brick_density),
             "brick_gradient": self.rt.to_device(idx.brick_gradient),
             "brick_of": self.rt.to_device(idx.brick_of),
-            # density min/max per subcube, for the intensity projections' leaps
-            "subcube_range": self.rt.to_device(idx.bono_levels[-1][..., :2].astype(np.float32)),
+            # per-subcube density min/max (constant subcubes' values, the projections' leaps)
+            "subcube_range": self.rt.to_device(idx.bono_levels[-1]),
         }
         self._tf_cache = (None, None)
         self.work_groups = self.rt.compute_units
@@ -107,7 +107,8 @@ class Renderer:
         defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
                    "DENSITY_T": _C_TYPES[str(self.index.dtype)], "GRAD_T": "ushort", "FINE": FINE,
                    **self.mode.defines, "JITTER": int(self.jitter is not None),
-                   "LANES": self.lanes, "LOG2_TILE": self.tile_size.bit_length() - 1}
+                   "LANES": self.lanes, "LOG2_TILE": self.tile_size.bit_length() - 1,
+                   "SUBCUBE_RANGE_STRIDE": self.index.bono_levels[-1].shape[-1]}
         return self.rt.kernel("render.cl", "render", defines)
 
     def classification(self, tf):
