@@ -3,6 +3,8 @@ with the index already cached, and its parts, against a cold start, each in a fr
 
     python -m tilecast.bench.warm_start [--shape 512,512,512] [--size 256] [--repeats 3] [--dir DIR]
                                         [--out docs/bench]
+    python -m tilecast.bench.warm_start --cli VOLUME [VOLUME ...] [--size 512] [--repeats 5]
+                                        [--cache-dir DIR] [--name NAME] [--out docs/bench]
 
 Writes a synthetic uint8 raw + JSON volume (a noisy sphere in an empty box; --shape 1920,2048,2048
 for the issue's 7.5 GiB case), then runs, `repeats` times each, in a fresh Python process:
@@ -15,6 +17,12 @@ for the issue's 7.5 GiB case), then runs, `repeats` times each, in a fresh Pytho
 Medians, as JSON and a markdown table (warm-start.json / .md in --out). Timings on a shared 2-core
 machine are noisy; the page cache is warm after the first run (the volume and index files are
 read from memory, not disk).
+
+With --cli, each VOLUME (any file `tilecast render` reads) is rendered once to fill the cache, then
+`repeats` times more as a user would, `tilecast render VOLUME -o PNG --stats JSON` in a fresh
+process: wall time, the frame's own Phase I + II (from --stats), what the start adds beyond them,
+and the process's peak resident memory (against the volume's bytes). Written as
+warm-start-cli[-NAME].json / .md.
 """
 from __future__ import annotations
 
@@ -117,14 +125,83 @@ def cpu_model():
     return "unknown"
 
 
+def cli_run(volume, png, stats, size, env):
+    """One `tilecast render` in a fresh process: wall seconds, peak RSS bytes, its --stats."""
+    cmd = [sys.executable, "-m", "tilecast", "render", str(volume), "-o", str(png), "--size", str(size),
+           "--stats", str(stats), "--quiet"]
+    t = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t
+    err = proc.stderr.read().decode(errors="replace")
+    proc.stderr.close()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{err}")
+    return wall, usage.ru_maxrss * 1024, json.loads(Path(stats).read_text())
+
+
+def cli_main(args):
+    """--cli: warm `tilecast render` of existing volumes, as a user runs it (see the module doc)."""
+    import tilecast as tc
+    env = dict(os.environ)
+    if args.cache_dir:
+        env["TILECAST_CACHE_DIR"] = str(args.cache_dir)
+    tmp = Path(tempfile.mkdtemp(prefix="tilecast-warm-cli-"))
+    rows = []
+    for volume in args.cli:
+        vol = tc.load(volume, cache=False)
+        nbytes = int(np.prod(vol.shape)) * vol.dtype.itemsize
+        del vol
+        png, stats = tmp / "frame.png", tmp / "stats.json"
+        cli_run(volume, png, stats, args.size, env)                 # fills the caches
+        runs = []
+        for _ in range(args.repeats):
+            wall, rss, st = cli_run(volume, png, stats, args.size, env)
+            if not st["from_cache"]:
+                raise SystemExit(f"{volume}: the index was not taken from the cache on a warm run")
+            frame = st["phase1_seconds"] + st["phase2_seconds"]
+            runs.append({"wall": wall, "frame": frame, "beyond_frame": wall - frame,
+                         "classify": st.get("classify_seconds", 0.0), "peak_rss": rss})
+        med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+        rows.append({"volume": str(volume), "data_bytes": nbytes, "runs": runs, "median": med,
+                     "peak_rss_over_data": med["peak_rss"] / nbytes})
+    result = {"size": args.size, "repeats": args.repeats, "cpu": cpu_model(), "cores": os.cpu_count(),
+              "volumes": rows}
+    suffix = f"-{args.name}" if args.name else ""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"warm-start-cli{suffix}.json").write_text(json.dumps(result, indent=1) + "\n")
+    md = [f"# Warm `tilecast render`, {args.size}² frame, as a user runs it",
+          "",
+          f"`python -m tilecast.bench.warm_start --cli ... --size {args.size} --repeats {args.repeats}` on "
+          f"{result['cpu']} ({result['cores']} cores): medians of {args.repeats} fresh `tilecast render` "
+          "processes after one that fills the caches. *Beyond the frame* is the wall time less the frame's "
+          "own Phase I + II; peak RSS is the process's ru_maxrss. Shared machine: timings are noisy.",
+          "", "| volume | data MiB | wall s | Phase I + II s | beyond the frame s | of it classification s "
+          "| peak RSS MiB (× data) |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        m = r["median"]
+        md.append(f"| {Path(r['volume']).name} | {r['data_bytes'] / 2**20:.0f} | {m['wall']:.2f} | {m['frame']:.2f} "
+                  f"| {m['beyond_frame']:.2f} | {m['classify']:.2f} | {m['peak_rss'] / 2**20:.0f} "
+                  f"({r['peak_rss_over_data']:.2f}×) |")
+    (out / f"warm-start-cli{suffix}.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cli", nargs="+", metavar="VOLUME", help="time warm `tilecast render` of these volumes")
+    ap.add_argument("--cache-dir", default=None, help="with --cli: TILECAST_CACHE_DIR for the runs")
+    ap.add_argument("--name", default=None, help="with --cli: suffix of the output files")
     ap.add_argument("--shape", default="512,512,512", help="z,y,x of the uint8 volume (default 512^3 = 128 MiB)")
     ap.add_argument("--size", type=int, default=256, help="frame width and height")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--dir", default=None, help="where the volume is written (default: a temporary folder)")
     ap.add_argument("--out", default="docs/bench", help="folder for warm-start.json and warm-start.md")
     args = ap.parse_args(argv)
+    if args.cli:
+        return cli_main(args)
     shape = tuple(int(v) for v in args.shape.split(","))
     folder = Path(args.dir or tempfile.mkdtemp(prefix="tilecast-warm-"))
     src = write_volume(folder, shape)

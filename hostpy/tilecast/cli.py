@@ -129,7 +129,8 @@ def cmd_render(args):
     if args.stats:
         stats = dict(frame.stats, volume=str(args.volume), width=width, height=height, view=[zen, azi],
                      distance=args.distance, device=renderer.rt.describe(),
-                     preprocess_seconds=renderer.index.preprocess_seconds, index=renderer.index.sizes())
+                     preprocess_seconds=renderer.index.preprocess_seconds, from_cache=bool(renderer.index.from_cache),
+                     index=renderer.index.sizes())
         atomic_write(args.stats, lambda f: f.write(json.dumps(stats, indent=1).encode()))
     frame.save(out, background=background, alpha=args.alpha, bits=bits)
     s = frame.stats
