@@ -90,6 +90,10 @@ def _shading_arg(text):
 
 
 def cmd_render(args):
+    from .distributed import launched_size
+    if launched_size() > 1:             # started by mpiexec: each rank renders its brick (distributed.py)
+        from .distributed import cmd_render as distributed_render
+        return distributed_render(args)
     from .camera import Camera
     from .frame import check_save_options
     from .render import Renderer, check_sample_reach
