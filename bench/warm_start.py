@@ -145,6 +145,7 @@ def cli_main(args):
     """--cli: warm `tilecast render` of existing volumes, as a user runs it (see the module doc)."""
     import tilecast as tc
     env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)     # a user's Python keeps its .pyc files: so do these runs
     if args.cache_dir:
         env["TILECAST_CACHE_DIR"] = str(args.cache_dir)
     tmp = Path(tempfile.mkdtemp(prefix="tilecast-warm-cli-"))

@@ -132,3 +132,23 @@ def test_bench_with_a_missing_device_exits_2(capsys):
     assert main(["--quick", "--device", "no such device anywhere"]) == 2
     err = capsys.readouterr().err
     assert "tilecast bench: error:" in err and "no such device anywhere" in err
+
+
+def test_warm_start_cli_times_warm_renders_of_a_cached_volume(tmp_path):
+    """bench.warm_start --cli: every timed run took its index from the cache filled by the first, the
+    frame is a part of the wall time, and the peak RSS is in bytes (an interpreter with OpenCL is
+    tens of MB, far more than ru_maxrss's kilobytes read as bytes)."""
+    import numpy as np
+    from tilecast.bench import warm_start
+    vol = tmp_path / "v.npy"
+    z, y, x = np.mgrid[:24, :24, :24]
+    np.save(vol, (((x - 12) ** 2 + (y - 12) ** 2 + (z - 12) ** 2) < 80).astype(np.uint8) * 200)
+    warm_start.main(["--cli", str(vol), "--size", "32", "--repeats", "2", "--cache-dir", str(tmp_path / "c"),
+                     "--name", "t", "--out", str(tmp_path / "out")])
+    result = json.loads((tmp_path / "out" / "warm-start-cli-t.json").read_text())
+    (entry,) = result["volumes"]
+    assert len(entry["runs"]) == 2 and entry["data_bytes"] == 24 ** 3
+    for r in entry["runs"]:
+        assert 0 < r["frame"] < r["wall"] and abs(r["beyond_frame"] - (r["wall"] - r["frame"])) < 1e-9
+        assert r["peak_rss"] > 20 * 2**20
+    assert "| v.npy | 0 |" in (tmp_path / "out" / "warm-start-cli-t.md").read_text()
