@@ -111,8 +111,9 @@ def cmd_render(args):
     tf = TransferFunction.from_json(args.tf) if args.tf else None
     width, height = args.size
     zen, azi = args.view
-    cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
-                            fov=args.fov)
+    from .viewer.state import camera_for        # the viewer's camera too: its command lines reproduce its frames
+    cam = camera_for(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
+                     fov=args.fov, target=args.target)
     if args.no_probe:
         from .variants import ENV_PROBE
         os.environ[ENV_PROBE] = "0"
@@ -199,6 +200,11 @@ def cmd_histogram(args):
           + ("" if tf is None else f", transfer function {tf.name} overlaid"))
 
 
+def cmd_view(args):
+    from .viewer.cli import main as view_main
+    return view_main(args, _load(args), _progress(args))
+
+
 def cmd_selftest(args):
     from .selftest import cli
     return cli(args)
@@ -237,6 +243,9 @@ def build_parser():
     r.add_argument("--distance", default="far", help="far, close or a distance in world units (default far)")
     r.add_argument("--size", type=_size, default=(512, 512), help="N or WxH pixels (default 512)")
     r.add_argument("--fov", type=float, default=30.0, help="vertical field of view in degrees (default 30)")
+    r.add_argument("--target", type=_numbers("--target", ("x", "y", "z")), default=None, metavar="X,Y,Z",
+                   help="look at this point (world coordinates) instead of the box centre; the eye moves with "
+                        "it (a pan, as in tilecast view)")
     r.add_argument("--k", type=int, default=70, help="Phase I list length bound; 0 = image order (default 70)")
     r.add_argument("--block-size", type=int, default=None,
                    help="side in cells of the smallest block Phase I lists: the subcube size times a power "
@@ -284,6 +293,14 @@ def build_parser():
                    help="overlay this automatic TF instead (default boundary)")
     h.add_argument("--no-tf", action="store_true", help="the histogram alone, no TF overlay")
     h.set_defaults(func=cmd_histogram)
+
+    v = sub.add_parser("view", help="interactive viewer in the browser: orbit, 2-D TF editing over the histogram")
+    volume_args(v)
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    v.add_argument("--port", type=int, default=8765, help="port (default 8765; 0: any free port)")
+    v.add_argument("--open", action="store_true", help="open the page in the default web browser")
+    v.add_argument("--device", default=None, help="OpenCL device, as for render")
+    v.set_defaults(func=cmd_view)
 
     st = sub.add_parser("selftest", help="qualify an OpenCL device: small scenes in every kernel variant against "
                                          "the float64 reference, struct layouts, task counter, determinism")
