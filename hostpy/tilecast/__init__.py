@@ -9,10 +9,11 @@ from .preprocess import build_index
 from .render import Renderer
 from .transfer import (TransferFunction, auto_transfer_function, default_transfer_function,
                        grey_ramp_transfer_function)
+from .viewer.notebook import show       # Jupyter widget; anywidget is imported when it is called
 from .volume import Volume
 
 __version__ = "0.1.0"
 __all__ = ["Camera", "Frame", "Renderer", "TransferFunction", "Volume", "load", "build_index",
-           "default_transfer_function", "auto_transfer_function", "grey_ramp_transfer_function",
+           "show", "default_transfer_function", "auto_transfer_function", "grey_ramp_transfer_function",
            "TilecastError", "VolumeFileError", "VolumeDataError", "TransferFunctionError", "CameraError",
            "RenderOptionError", "DeviceError"]

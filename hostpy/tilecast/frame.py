@@ -141,6 +141,19 @@ class Frame:
             return quantise(self.straight_rgba(), bits)
         return quantise(self.composite(background), bits)
 
+    def to_png(self, background=None):
+        """The 8-bit RGB PNG that save() writes (over `background`, black by default), as bytes."""
+        import io
+        from PIL import Image
+        buf = io.BytesIO()
+        Image.fromarray(self.pixels(check_background(background)), "RGB").save(
+            buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+        return buf.getvalue()
+
+    def _repr_png_(self):
+        """Jupyter and IPython show a Frame as its image (over black)."""
+        return self.to_png()
+
     def save(self, path, background=None, alpha=False, bits=8, format=None):
         """Write the image; the format follows `format` or the suffix of `path`:
         .png: 8-bit (bits=8) or 16-bit (bits=16) PNG, RGB of C + (1 - A) * background (black by

@@ -5,7 +5,6 @@ drag never queues up old frames. Clients are served in turn. Idle, the thread sl
 condition variable (no polling)."""
 from __future__ import annotations
 
-import io
 import logging
 import math
 import threading
@@ -38,10 +37,7 @@ def jpeg_bytes(pixels, quality):
 
 def png_of(frame):
     """The 8-bit RGB PNG `tilecast render -o x.png` writes for this frame, as bytes."""
-    from PIL import Image
-    buf = io.BytesIO()
-    Image.fromarray(frame.pixels(), "RGB").save(buf, format="PNG")
-    return buf.getvalue()
+    return frame.to_png()
 
 
 def histogram_image(index):
