@@ -8,7 +8,7 @@ import pytest
 
 from conftest import device_spec
 from tilecast import clrt
-from tilecast import layouts
+from tilecast import layouts, selftest
 from tilecast.layouts import BLOCK_DTYPE, DTYPES, FRAME_DTYPE, N_COUNTERS
 
 
@@ -28,13 +28,7 @@ def test_write_kernel_files(tmp_path):
 
 
 def probe_plan():
-    """What the probe writes, in order, read from its source: ('sizeof', T) or ('offset', T, field)."""
-    src = (clrt.kernel_dir() / "layout_probe.cl").read_text()
-    body = src[src.index("__kernel"):]
-    plan = []
-    for m in re.finditer(r"out\[i\+\+\]\s*=\s*(?:\(int\)sizeof\((\w+)\)|OFF\((\w+),\s*(\w+)\))", body):
-        plan.append(("sizeof", m.group(1)) if m.group(1) else ("offset", m.group(2), m.group(3)))
-    return plan
+    return selftest.probe_plan(clrt.kernel_dir())
 
 
 C_TYPES = {"int": np.dtype(np.int32), "float": np.dtype(np.float32), "uint": np.dtype(np.uint32),
@@ -61,16 +55,9 @@ def probed():
         rt = clrt.Runtime(device_spec())
     except Exception as e:  # pragma: no cover - the project ships PoCL
         pytest.skip(f"no OpenCL device: {e}")
-    plan = probe_plan()
-    n_extra = 16
-    out = np.full(len(plan) + n_extra, -7, np.int32)
-    buf = clrt.cl.Buffer(rt.ctx, clrt.mf.READ_WRITE | clrt.mf.COPY_HOST_PTR, hostbuf=out)
-    kern = rt.kernel("layout_probe.cl", "layout_probe", {})
-    kern(rt.queue, (1,), None, buf)
-    rt.read(buf, out)
-    rt.finish()
-    assert (out[len(plan):] == -7).all(), "probe wrote more values than its source lists"
-    return plan, out[:len(plan)]
+    plan, values, overrun = selftest.run_layout_probe(rt)
+    assert not overrun, "probe wrote more values than its source lists"
+    return plan, values
 
 
 def test_probe_covers_every_field():

@@ -249,10 +249,10 @@ def probe_plan(kernel_dir):
             for m in re.finditer(r"out\[i\+\+\]\s*=\s*(?:\(int\)sizeof\((\w+)\)|OFF\((\w+),\s*(\w+)\))", body)]
 
 
-def layout_rows(rt):
-    """One row per struct: the probe's sizeof and offsets against the numpy dtype."""
+def run_layout_probe(rt):
+    """(plan, values, overrun): what layout_probe.cl wrote on rt's device, item by item of
+    probe_plan, and whether it wrote past the end of that plan."""
     from . import clrt
-    from .layouts import DTYPES
     plan = probe_plan(rt.kernel_dir)
     extra = 16
     out = np.full(len(plan) + extra, -7, np.int32)
@@ -260,11 +260,17 @@ def layout_rows(rt):
     rt.kernel("layout_probe.cl", "layout_probe", {})(rt.queue, (1,), None, buf)
     rt.read(buf, out)
     rt.finish()
+    return plan, out[:len(plan)], not (out[len(plan):] == -7).all()
+
+
+def layout_rows(rt):
+    """One row per struct: the probe's sizeof and offsets against the numpy dtype."""
+    from .layouts import DTYPES
+    plan, values, overrun = run_layout_probe(rt)
     rows = []
-    overrun = not (out[len(plan):] == -7).all()
     for struct, dt in DTYPES.items():
         bad, seen = [], set()
-        for item, v in zip(plan, out[:len(plan)]):
+        for item, v in zip(plan, values):
             if item[1] != struct:
                 continue
             if item[0] == "sizeof":
