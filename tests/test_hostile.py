@@ -91,6 +91,14 @@ def test_tf_edited_in_place_renders_the_new_table():
     assert first.max() > 0 and second.max() == 0.0
 
 
+@pytest.mark.parametrize("k", [-1, 65537, 2.5, "7", True])
+def test_k_changed_between_frames_is_checked_like_the_argument(k):
+    r = tc.Renderer(tc.Volume(np.zeros((8, 8, 8), np.uint8)), k=3, cache=False, device=device_spec())
+    with pytest.raises(tc.RenderOptionError, match="k must be an integer in"):
+        r.k = k
+    assert r.k == 3                                 # a refused value leaves the last good one
+
+
 # -- the on-disk index cache ------------------------------------------------------------------------
 
 @pytest.mark.parametrize("command", ["render", "info", "histogram"])

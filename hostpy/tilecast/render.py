@@ -55,7 +55,7 @@ class Renderer:
                  cache=True, cache_dir=None, verify_cache=False, blend="composite", shading=None, jitter=None,
                  preintegrated=False,
                  block_size=None, tile_size=DEFAULT_TILE, lanes=None, progress=None):
-        self.k = _check_int("k", k, 0, MAX_K)
+        self.k = k
         # Checked before preprocessing, which can take minutes.
         self.tile_size = _check_choice("tile_size", tile_size, TILE_SIZES)
         if lanes is not None:
@@ -97,6 +97,15 @@ class Renderer:
         self.work_groups = self.rt.compute_units
         from .variants import default_lanes     # probed once per device and kernel, then cached
         self.lanes = default_lanes(self.rt, cache_dir) if lanes is None else lanes
+
+    @property
+    def k(self):
+        """Blocks per tile list (Phase I); may be changed between frames, checked like the argument."""
+        return self._k
+
+    @k.setter
+    def k(self, value):
+        self._k = _check_int("k", value, 0, MAX_K)
 
     blend = property(lambda self: self.mode.blend)
     shading = property(lambda self: self.mode.shading_params)
