@@ -82,77 +82,81 @@ void render(__constant FrameParams* fp,
             const int ft = fine_tiles[f];
             const int px = (ft % fp->fine_x) * FINE + lid % FINE;
             const int py = (ft / fp->fine_x) * FINE + lid / FINE;
-            if (px >= fp->width || py >= fp->height)
-                continue;
+            if (px < fp->width && py < fp->height) {     // (no continue: every work-item meets the barrier below)
+                // Ray through the pixel centre, in voxel coordinates; t stays world distance.
+                float u = (2.0f * ((float)px + 0.5f) / (float)fp->width - 1.0f) * fp->tan_x;
+                float v = (1.0f - 2.0f * ((float)py + 0.5f) / (float)fp->height) * fp->tan_y;
+                float wx = fp->forward[0] + u * fp->right[0] + v * fp->up[0];
+                float wy = fp->forward[1] + u * fp->right[1] + v * fp->up[1];
+                float wz = fp->forward[2] + u * fp->right[2] + v * fp->up[2];
+                float inv_len = 1.0f / sqrt(wx * wx + wy * wy + wz * wz);
+                float dx = wx * inv_len * fp->inv_spacing[0];
+                float dy = wy * inv_len * fp->inv_spacing[1];
+                float dz = wz * inv_len * fp->inv_spacing[2];
+                Ray r;
+                r.ox = ox; r.oy = oy; r.oz = oz;
+                r.dx = dx; r.dy = dy; r.dz = dz;
+                r.ix = safe_inverse(dx); r.iy = safe_inverse(dy); r.iz = safe_inverse(dz);
+                r.cr = 0.0f; r.cg = 0.0f; r.cb = 0.0f; r.ca = 0.0f;
+                r.comp = 0; r.trav = 0;
+                r.jit = JITTER ? pixel_jitter(px, py, fp->jitter_seed) : 0.0f;
+                r.lx = -wx * inv_len; r.ly = -wy * inv_len; r.lz = -wz * inv_len;
+                r.best_d = BLEND == 1 ? -INFINITY : INFINITY;
+                r.best_g = 0.0f;
 
-            // Ray through the pixel centre, in voxel coordinates; t stays world distance.
-            float u = (2.0f * ((float)px + 0.5f) / (float)fp->width - 1.0f) * fp->tan_x;
-            float v = (1.0f - 2.0f * ((float)py + 0.5f) / (float)fp->height) * fp->tan_y;
-            float wx = fp->forward[0] + u * fp->right[0] + v * fp->up[0];
-            float wy = fp->forward[1] + u * fp->right[1] + v * fp->up[1];
-            float wz = fp->forward[2] + u * fp->right[2] + v * fp->up[2];
-            float inv_len = 1.0f / sqrt(wx * wx + wy * wy + wz * wz);
-            float dx = wx * inv_len * fp->inv_spacing[0];
-            float dy = wy * inv_len * fp->inv_spacing[1];
-            float dz = wz * inv_len * fp->inv_spacing[2];
-            Ray r;
-            r.ox = ox; r.oy = oy; r.oz = oz;
-            r.dx = dx; r.dy = dy; r.dz = dz;
-            r.ix = safe_inverse(dx); r.iy = safe_inverse(dy); r.iz = safe_inverse(dz);
-            r.cr = 0.0f; r.cg = 0.0f; r.cb = 0.0f; r.ca = 0.0f;
-            r.comp = 0; r.trav = 0;
-            r.jit = JITTER ? pixel_jitter(px, py, fp->jitter_seed) : 0.0f;
-            r.lx = -wx * inv_len; r.ly = -wy * inv_len; r.lz = -wz * inv_len;
-            r.best_d = BLEND == 1 ? -INFINITY : INFINITY;
-            r.best_g = 0.0f;
-
-            // The sampled box by slabs: the volume box [0, size-1], cut by the crop box (box_lo/hi).
-            float a0 = (fp->box_lo[0] - ox) * r.ix, a1 = (fp->box_hi[0] - ox) * r.ix;
-            float b0 = (fp->box_lo[1] - oy) * r.iy, b1 = (fp->box_hi[1] - oy) * r.iy;
-            float c0 = (fp->box_lo[2] - oz) * r.iz, c1 = (fp->box_hi[2] - oz) * r.iz;
-            float t0 = a0 < a1 ? a0 : a1, t1 = a0 < a1 ? a1 : a0;
-            float s0 = b0 < b1 ? b0 : b1, s1 = b0 < b1 ? b1 : b0;
-            t0 = t0 > s0 ? t0 : s0;
-            t1 = t1 < s1 ? t1 : s1;
-            s0 = c0 < c1 ? c0 : c1;
-            s1 = c0 < c1 ? c1 : c0;
-            t0 = t0 > s0 ? t0 : s0;
-            t1 = t1 < s1 ? t1 : s1;
-            // Clipping planes: f(t) = a.(o + t d) + d0 >= 0 keeps t on one side of -f(0) / (a.d).
-            for (int j = 0; j < fp->n_planes; ++j) {
-                __constant const float* pl = fp->planes + 4 * j;
-                const float f0 = pl[0] * ox + pl[1] * oy + pl[2] * oz + pl[3];
-                const float fd = pl[0] * dx + pl[1] * dy + pl[2] * dz;
-                if (fd > 0.0f) {
-                    const float tc = -f0 / fd;
-                    t0 = t0 > tc ? t0 : tc;
-                } else if (fd < 0.0f) {
-                    const float tc = -f0 / fd;
-                    t1 = t1 < tc ? t1 : tc;
-                } else if (f0 < 0.0f) {
-                    t1 = -1.0f;     // parallel to the plane, on the removed side
+                // The sampled box by slabs: the volume box [0, size-1], cut by the crop box (box_lo/hi).
+                float a0 = (fp->box_lo[0] - ox) * r.ix, a1 = (fp->box_hi[0] - ox) * r.ix;
+                float b0 = (fp->box_lo[1] - oy) * r.iy, b1 = (fp->box_hi[1] - oy) * r.iy;
+                float c0 = (fp->box_lo[2] - oz) * r.iz, c1 = (fp->box_hi[2] - oz) * r.iz;
+                float t0 = a0 < a1 ? a0 : a1, t1 = a0 < a1 ? a1 : a0;
+                float s0 = b0 < b1 ? b0 : b1, s1 = b0 < b1 ? b1 : b0;
+                t0 = t0 > s0 ? t0 : s0;
+                t1 = t1 < s1 ? t1 : s1;
+                s0 = c0 < c1 ? c0 : c1;
+                s1 = c0 < c1 ? c1 : c0;
+                t0 = t0 > s0 ? t0 : s0;
+                t1 = t1 < s1 ? t1 : s1;
+                // Clipping planes: f(t) = a.(o + t d) + d0 >= 0 keeps t on one side of -f(0) / (a.d).
+                for (int j = 0; j < fp->n_planes; ++j) {
+                    __constant const float* pl = fp->planes + 4 * j;
+                    const float f0 = pl[0] * ox + pl[1] * oy + pl[2] * oz + pl[3];
+                    const float fd = pl[0] * dx + pl[1] * dy + pl[2] * dz;
+                    if (fd > 0.0f) {
+                        const float tc = -f0 / fd;
+                        t0 = t0 > tc ? t0 : tc;
+                    } else if (fd < 0.0f) {
+                        const float tc = -f0 / fd;
+                        t1 = t1 < tc ? t1 : tc;
+                    } else if (f0 < 0.0f) {
+                        t1 = -1.0f;     // parallel to the plane, on the removed side
+                    }
                 }
+                t0 = t0 > 0.0f ? t0 : 0.0f;
+                int i_next = ceil_clamped(t0 * inv_delta - JIT(&r), 0, SAMPLE_LIMIT);
+                int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta - JIT(&r), -1, SAMPLE_LIMIT) : -1;
+                r.first_i = i_next;
+                r.prev_i = i_next - 2;      // nothing known yet
+                r.prev_d = 0.0f;
+                r.prev_g = 0.0f;
+                // Within k (the tile's list), then beyond k through the subcube grid.
+                const int tile = (py >> LOG2_TILE) * fp->tiles_x + (px >> LOG2_TILE);
+                cast_ray(&r, i_next, i_last, tile, tile_offsets, tile_blocks, blocks, delta, inv_delta, ert,
+                         SCENE_ARGS);
+                comp_k += r.comp_k;
+                trav_k += r.trav_k;
+                comp_b += r.comp;
+                trav_b += r.trav;
+                float cr = r.cr, cg = r.cg, cb = r.cb, ca = r.ca;
+                __global float* out = image + ((size_t)py * fp->width + px) * 4;
+                out[0] = cr;
+                out[1] = cg;
+                out[2] = cb;
+                out[3] = ca;
             }
-            t0 = t0 > 0.0f ? t0 : 0.0f;
-            int i_next = ceil_clamped(t0 * inv_delta - JIT(&r), 0, SAMPLE_LIMIT);
-            int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta - JIT(&r), -1, SAMPLE_LIMIT) : -1;
-            r.first_i = i_next;
-            r.prev_i = i_next - 2;      // nothing known yet
-            r.prev_d = 0.0f;
-            r.prev_g = 0.0f;
-            // Within k (the tile's list), then beyond k through the subcube grid.
-            const int tile = (py >> LOG2_TILE) * fp->tiles_x + (px >> LOG2_TILE);
-            cast_ray(&r, i_next, i_last, tile, tile_offsets, tile_blocks, blocks, delta, inv_delta, ert, SCENE_ARGS);
-            comp_k += r.comp_k;
-            trav_k += r.trav_k;
-            comp_b += r.comp;
-            trav_b += r.trav;
-            float cr = r.cr, cg = r.cg, cb = r.cb, ca = r.ca;
-            __global float* out = image + ((size_t)py * fp->width + px) * 4;
-            out[0] = cr;
-            out[1] = cg;
-            out[2] = cb;
-            out[3] = ca;
+            // One fine tile at a time: PoCL runs a group's work-items one after another between barriers,
+            // so without this one a work-item cast its pixel of every fine tile of the task before the
+            // next work-item began, and neighbouring rays found their bricks evicted from the caches.
+            barrier(CLK_LOCAL_MEM_FENCE);
         }
         total_comp_k += comp_k;
         total_trav_k += trav_k;
