@@ -11,7 +11,7 @@ import secrets
 import sys
 from importlib import resources
 
-from aiohttp import WSMsgType, web
+from aiohttp import WSCloseCode, WSMsgType, web
 
 from ..errors import TilecastError
 from .session import MAX_MESSAGE, Session, pack, parse_message
@@ -19,6 +19,7 @@ from .session import MAX_MESSAGE, Session, pack, parse_message
 log = logging.getLogger("tilecast.viewer")
 STATIC = {"viewer.js": "text/javascript", "viewer.css": "text/css"}
 SESSIONS = web.AppKey("sessions", set)   # the open websocket sessions (tests check none is left)
+SOCKETS = web.AppKey("sockets", set)
 SEND_TIMEOUT = 30.0            # seconds a frame may take to go out before the client counts as gone
 
 
@@ -67,6 +68,7 @@ def make_app(engine, token):
         session = Session(engine, send)
         sender = asyncio.create_task(_sender(ws, outbox))
         request.app[SESSIONS].add(session)
+        request.app[SOCKETS].add(ws)
         try:
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
@@ -78,6 +80,7 @@ def make_app(engine, token):
         finally:
             session.close()
             request.app[SESSIONS].discard(session)
+            request.app[SOCKETS].discard(ws)
             sender.cancel()
         return ws
 
@@ -113,6 +116,13 @@ def make_app(engine, token):
 
     app = web.Application(middlewares=[require_token], client_max_size=MAX_MESSAGE)
     app[SESSIONS] = set()
+    app[SOCKETS] = set()
+
+    async def close_sockets(app):           # else shutting down waits for every open page to leave
+        for ws in list(app[SOCKETS]):
+            await ws.close(code=WSCloseCode.GOING_AWAY, message=b"tilecast view is shutting down")
+
+    app.on_shutdown.append(close_sockets)
     app.router.add_get("/", index)
     app.router.add_get("/static/{name}", static)
     app.router.add_get("/ws", websocket)

@@ -1,0 +1,212 @@
+"""The page of `tilecast view` in a real browser: Debian's chromium and chromium-driver, headless,
+driven by selenium (.ci/run installs them; without them these tests skip, saying so). A small
+volume and 128² frames keep them quick. Drag -> the image and the camera readout change; a widget
+placed on a histogram peak -> the image changes; the saved TF and the downloaded PNG -> `tilecast
+render` with that TF and the page's command line writes the same pixels."""
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("aiohttp", reason="tilecast view needs the 'view' extra (aiohttp)")
+pytest.importorskip("simplejpeg", reason="tilecast view needs the 'view' extra (simplejpeg)")
+webdriver = pytest.importorskip("selenium.webdriver", reason="the browser tests need selenium (the 'test' extra)")
+
+import tilecast as tc  # noqa: E402
+from tilecast import procedural  # noqa: E402
+from tilecast.viewer.engine import Engine  # noqa: E402
+from tilecast.viewer.server import Server  # noqa: E402
+
+from conftest import device_spec  # noqa: E402
+from test_viewer import png_pixels  # noqa: E402
+
+SIZE = 128
+
+
+def _binaries():
+    browser = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
+    driver = shutil.which("chromedriver")
+    if not browser or not driver:
+        pytest.skip("the browser tests need Debian's chromium and chromium-driver (apt-get install chromium "
+                    "chromium-driver; .ci/run does it where apt-get can): not installed here")
+    return browser, driver
+
+
+@pytest.fixture(scope="module")
+def volume_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("browser") / "shell.npy"
+    np.save(path, procedural.spherical_shell(40).data)
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(volume_file):
+    engine = Engine(tc.load(volume_file), volume_file, device=device_spec())
+    srv = Server(engine)
+    srv.start()
+    yield srv
+    srv.stop()
+    engine.close()
+
+
+@pytest.fixture(scope="module")
+def downloads(tmp_path_factory):
+    return tmp_path_factory.mktemp("downloads")
+
+
+@pytest.fixture(scope="module")
+def browser(downloads):
+    binary, driver_path = _binaries()
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+    opts = Options()
+    opts.binary_location = binary
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1300,900"):
+        opts.add_argument(arg)
+    opts.add_experimental_option("prefs", {"download.default_directory": str(downloads),
+                                           "download.prompt_for_download": False})
+    d = webdriver.Chrome(options=opts, service=Service(driver_path))
+    try:
+        d.execute_cdp_cmd("Page.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads)})
+    except Exception:   # older drivers: the preference above is enough
+        pass
+    yield d
+    d.quit()
+
+
+def wait(predicate, timeout=60, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def frames(d):
+    return d.execute_script("return window.tilecast ? window.tilecast.latencies.map(l => [l.id, l.coarse]) : []")
+
+
+def full_frame_after(d, last_id, what="a full frame"):
+    return wait(lambda: [i for i, coarse in frames(d) if not coarse and i > last_id], what=what)[-1]
+
+
+def last_id(d):
+    f = frames(d)
+    return f[-1][0] if f else 0
+
+
+def canvas_pixels(d, role="frame"):
+    data = d.execute_script(f"""const c = document.querySelector('[data-role={role}]');
+        return Array.from(c.getContext('2d').getImageData(0, 0, c.width, c.height).data);""")
+    return np.asarray(data, np.uint8)
+
+
+def open_page(d, server):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import Select
+    d.get(server.url)
+    full_frame_after(d, 0, "the first frame")
+    wait(lambda: "table" in d.find_element(By.CSS_SELECTOR, "[data-role=tf-kind]").text, what="the automatic TF")
+    before = last_id(d)
+    Select(d.find_element(By.CSS_SELECTOR, "[data-role=size]")).select_by_value(str(SIZE))
+    full_frame_after(d, before, f"a {SIZE}² frame")
+    return d
+
+
+def test_page_loads_and_drag_orbits(browser, server):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    d = open_page(browser, server)
+    assert d.execute_script("return document.querySelector('[data-role=frame]').width") == SIZE
+    camera_before = d.find_element(By.CSS_SELECTOR, "[data-role=camera]").text
+    image_before = canvas_pixels(d)
+    assert "zenith 45.0° azimuth 102.0°" in camera_before and image_before.reshape(-1, 4)[:, :3].any()
+    before = last_id(d)
+    canvas = d.find_element(By.CSS_SELECTOR, "[data-role=frame]")
+    ActionChains(d).move_to_element(canvas).click_and_hold().move_by_offset(40, 10).move_by_offset(40, 15) \
+        .release().perform()
+    full_frame_after(d, before, "the frame after the drag")
+    assert any(coarse for i, coarse in frames(d) if i > before), "no coarse preview while dragging"
+    camera_after = d.find_element(By.CSS_SELECTOR, "[data-role=camera]").text
+    assert camera_after != camera_before and "azimuth 102.0°" not in camera_after
+    assert not np.array_equal(canvas_pixels(d), image_before)
+
+
+def _peak(index):
+    """(density, gradient) at the centre of the densest histogram bin off the background."""
+    h = index.histogram.astype(np.float64).copy()
+    h[0, 0] = 0
+    di, gi = np.unravel_index(int(np.argmax(h)), h.shape)
+    (d0, d1), (g0, g1) = index.hist_density_range, index.hist_gradient_range
+    return d0 + (di + 0.5) * (d1 - d0) / h.shape[0], g0 + (gi + 0.5) * (g1 - g0) / h.shape[1]
+
+
+def _place_gaussian_on_peak(d, server):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    density, gradient = _peak(server.engine.index)
+    (d0, d1), (g0, g1) = server.engine.index.hist_density_range, server.engine.index.hist_gradient_range
+    hist = d.find_element(By.CSS_SELECTOR, "[data-role=histogram]")
+    w, h = hist.size["width"], hist.size["height"]
+    x = (density - d0) / (d1 - d0) * w - w / 2          # offsets from the element's centre
+    y = h / 2 - (gradient - g0) / (g1 - g0) * h
+    before = last_id(d)
+    d.find_element(By.CSS_SELECTOR, "[data-role=add-gaussian]").click()
+    ActionChains(d).move_to_element_with_offset(hist, int(round(x)), int(round(y))).click().perform()
+    full_frame_after(d, before, "the frame after placing a widget")
+    spec = json.loads(d.execute_script("return window.tilecast.tfJSON()"))
+    return spec, density, (d1 - d0)
+
+
+def test_widget_on_a_histogram_peak_changes_the_image(browser, server):
+    from selenium.webdriver.common.by import By
+    d = open_page(browser, server)
+    image_before = canvas_pixels(d)
+    hist_before = canvas_pixels(d, "histogram")
+    spec, density, span = _place_gaussian_on_peak(d, server)
+    assert [w["type"] for w in spec["widgets"]] == ["gaussian"]
+    assert abs(spec["widgets"][0]["center"][0] - density) < 0.02 * span
+    assert "widgets" in d.find_element(By.CSS_SELECTOR, "[data-role=tf-kind]").text
+    wait(lambda: not np.array_equal(canvas_pixels(d, "histogram"), hist_before), what="the histogram overlay")
+    assert not np.array_equal(canvas_pixels(d), image_before)
+
+
+def test_saved_tf_and_png_equal_tilecast_render(browser, server, downloads, tmp_path):
+    """Save TF and download PNG; the page's command line, run with the saved TF, writes the same
+    pixels, and the saved JSON is the TF the page holds."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from tilecast.cli import main
+    d = open_page(browser, server)
+    spec, _, _ = _place_gaussian_on_peak(d, server)
+    canvas = d.find_element(By.CSS_SELECTOR, "[data-role=frame]")
+    before = last_id(d)
+    ActionChains(d).move_to_element(canvas).click_and_hold().move_by_offset(-30, 20).release().perform()
+    full_frame_after(d, before, "the frame after the drag")
+    for name in ("tilecast-tf.json", "tilecast-view.png"):
+        (downloads / name).unlink(missing_ok=True)
+    d.find_element(By.CSS_SELECTOR, "[data-role=save-tf]").click()
+    d.find_element(By.CSS_SELECTOR, "[data-role=download-png]").click()
+    tf_path = wait(lambda: (downloads / "tilecast-tf.json").exists() and downloads / "tilecast-tf.json",
+                   what="the saved TF")
+    png_path = wait(lambda: (downloads / "tilecast-view.png").exists() and downloads / "tilecast-view.png",
+                    what="the downloaded PNG")
+    time.sleep(0.3)                               # the browser renames a finished download into place
+    assert json.loads(tf_path.read_text()) == spec
+    command = d.find_element(By.CSS_SELECTOR, "[data-role=command]").text
+    argv = shlex.split(command)
+    assert argv[:3] == ["tilecast", "render", str(server.engine.volume_arg)], command
+    argv[argv.index("--tf") + 1] = str(tf_path)
+    out = tmp_path / "render.png"
+    argv[-1] = str(out)
+    assert main(argv[1:]) == 0
+    rendered = png_pixels(out.read_bytes())
+    assert rendered.shape == (SIZE, SIZE, 3) and rendered.any()
+    assert np.array_equal(png_pixels(png_path.read_bytes()), rendered)
