@@ -319,9 +319,9 @@ def test_bad_npy(tmp_path):
 
 
 def test_unsupported_suffix(tmp_path):
-    (tmp_path / "v.tiff").write_bytes(b"x")
-    with expect(VolumeFileError, "v.tiff", "'.tiff'", ".npy", ".nrrd"):
-        load(tmp_path / "v.tiff")
+    (tmp_path / "v.png").write_bytes(b"x")
+    with expect(VolumeFileError, "v.png", "'.png'", ".npy", ".nrrd", ".nii.gz", ".zarr"):
+        load(tmp_path / "v.png")
 
 
 # ---------------------------------------------------------------- errors: JSON sidecar

@@ -5,6 +5,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +55,8 @@ def _or(choices):
 def _load(args):
     from .io import load
     # The remembered value range is the cache's too: --no-cache and --verify-cache pass over the data.
-    return load(args.volume, background=args.background, cache=not (args.no_cache or args.verify_cache))
+    return load(args.volume, background=args.background, cache=not (args.no_cache or args.verify_cache),
+                series=getattr(args, "series", None), level=getattr(args, "level", None))
 
 
 def _progress(args):
@@ -150,7 +152,7 @@ def cmd_info(args):
                       verify=args.verify_cache)
     sizes = idx.sizes()
     info = {
-        "file": str(args.volume), "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
+        "file": str(args.volume), **(vol.format or {}), "shape_zyx": list(vol.shape), "dtype": str(vol.dtype),
         "spacing_zyx": list(vol.spacing), "value_range": list(vol.value_range), "background": vol.background,
         "gradient_max": idx.gradient_max, "subcube": idx.subcube, "subcube_grid_zyx": list(idx.grid),
         "bono_depth": idx.depth, "bricks": idx.n_bricks, "background_subcubes": int(np.prod(idx.grid)) - idx.n_bricks,
@@ -160,7 +162,9 @@ def cmd_info(args):
         print(json.dumps(info, indent=1))
         return
     mb = lambda b: f"{b / 1e6:.2f} MB"
-    print(f"{info['file']}\n  shape_zyx {tuple(vol.shape)}  dtype {vol.dtype}  spacing_zyx {vol.spacing}\n"
+    fmt = vol.format or {}
+    print(f"{info['file']}\n  format {fmt.get('format')} (read by {fmt.get('reader')}), orientation "
+          f"{fmt.get('orientation')}\n  shape_zyx {tuple(vol.shape)}  dtype {vol.dtype}  spacing_zyx {vol.spacing}\n"
           f"  values [{vol.value_range[0]:g}, {vol.value_range[1]:g}]  background {vol.background:g}  "
           f"max |grad| {idx.gradient_max:.4g}\n"
           f"  subcubes {idx.subcube}^3 cells, grid {idx.grid}, {idx.n_bricks} indexed, "
@@ -215,7 +219,13 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True)
 
     def volume_args(sp):
-        sp.add_argument("volume", help=".json sidecar (+ .raw/.raw.gz), .raw/.raw.gz, .npy, .nrrd or .nhdr")
+        sp.add_argument("volume", help=".json sidecar (+ .raw/.raw.gz), .raw/.raw.gz, .npy, .nrrd, .nhdr, .nii(.gz), "
+                                       ".tif(f), .mha/.mhd, .zarr, FILE.h5[:/DATASET], .vti, or a DICOM or TIFF "
+                                       "folder (docs/formats.md)")
+        sp.add_argument("--series", default=None, metavar="UID",
+                        help="the DICOM series to read when the folder holds several (SeriesInstanceUID)")
+        sp.add_argument("--level", type=int, default=None,
+                        help="OME-Zarr multiscale level (default 0, the finest)")
         sp.add_argument("--background", type=float, default=None,
                         help="value of empty space, left out of the automatic TF's statistics (default: the minimum)")
         sp.add_argument("--subcube", type=int, default=DEFAULT_SUBCUBE,
@@ -319,7 +329,10 @@ def main(argv=None):
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
-        code = args.func(args)
+        with warnings.catch_warnings():
+            # A reader's warning (an oblique volume rendered in voxel space) as one line, like errors.
+            warnings.showwarning = lambda message, *_, **__: print(f"tilecast: warning: {message}", file=sys.stderr)
+            code = args.func(args)
     except TilecastError as e:
         print(f"tilecast: error: {e}", file=sys.stderr)
         return 2

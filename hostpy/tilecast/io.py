@@ -1,4 +1,9 @@
-"""Reading volumes from disk: .npy, raw voxels with a JSON sidecar, and NRRD (.nrrd / .nhdr).
+"""Reading volumes from disk: .npy, raw voxels with a JSON sidecar, and NRRD (.nrrd / .nhdr); the
+other formats through their own libraries in tilecast.readers, dispatched from load.
+
+NRRD keeps its own parser rather than pynrrd (which the tests use to write NRRD files): pynrrd reads
+the whole data into memory (no memory map, so no out-of-core NRRD), decompresses gzip data without a
+bound, and reads one detached data file, not NRRD's 'data file' name patterns and LIST.
 
 Every failure a user can cause with a bad file comes out as VolumeFileError naming the file and the
 problem, so the CLI can print one line and exit 2 instead of a traceback from numpy, gzip or json.
@@ -45,8 +50,13 @@ _NRRD_TYPES = {
 MMAP_THRESHOLD = 256 << 20
 
 
-def load(path, background=None, mmap=None, cache=True) -> Volume:
-    """Load a volume, choosing the reader by file suffix.
+def load(path, background=None, mmap=None, cache=True, series=None, level=None) -> Volume:
+    """Load a volume, choosing the reader by file suffix or, for a folder, by what it holds.
+
+    Besides .npy, raw + JSON sidecar and NRRD (read here), tilecast.readers reads NIfTI, DICOM
+    series (a folder; series: its SeriesInstanceUID when the folder holds several), TIFF stacks,
+    MetaImage, Zarr / OME-Zarr (level: the multiscale level, default 0 = finest), HDF5
+    ("FILE.h5:/dataset") and VTK .vti through each format's library (docs/formats.md).
 
     mmap=True maps uncompressed voxel data read-only instead of reading it, False reads it, None
     (the default) maps data of MMAP_THRESHOLD bytes or more. Gzip data cannot be mapped and is always
@@ -59,7 +69,7 @@ def load(path, background=None, mmap=None, cache=True) -> Volume:
     previous = getattr(_opened, "files", None), getattr(_opened, "cache", False)
     _opened.files, _opened.cache = [], bool(cache)
     try:
-        volume = _load(Path(path), background, mmap)
+        volume = _load(Path(path), background, mmap, series, level)
         # What the voxels came from, as stat saw each file before it was read: the index cache keys a
         # file-backed volume on this instead of hashing all its data again (preprocess.cache_key).
         volume.file_identity = tuple(dict.fromkeys(_opened.files))
@@ -78,7 +88,32 @@ def file_identity(path, st):
             int(st.st_ino), int(st.st_dev))
 
 
-def _load(path, background, mmap):
+# What io.load says of the formats it reads itself (Volume.format; the readers' own: readers.Read).
+_AS_STORED = "voxel space as stored: data[z, y, x], x fastest"
+_OWN_FORMATS = {"npy": ("NumPy .npy", "numpy"), "raw": ("raw voxels + JSON sidecar", "tilecast.io"),
+                "nrrd": ("NRRD", "tilecast.io (own NRRD parser)")}
+
+
+def _load(path, background, mmap, series=None, level=None):
+    from . import readers
+    if readers.find(path) is not None:
+        got = readers.read(path, mmap=mmap, series=series, level=level)
+        if not got.cacheable:       # the files checked do not cover all the voxels: no identity, no range
+            _opened.cache = False
+        volume = _volume(got.data, got.spacing, background, got.name, path)
+        volume.format = {"format": got.format, "reader": got.reader, "orientation": got.orientation}
+        if not got.cacheable:
+            _opened.files.clear()
+        return volume
+    if series is not None or level is not None:
+        raise VolumeFileError(f"{path}: --series applies to DICOM folders and --level to OME-Zarr stores only")
+    volume = _load_own(path, background, mmap)
+    kind = "npy" if path.name.lower().endswith(".npy") else "nrrd" if path.name.lower().endswith((".nrrd", ".nhdr")) else "raw"
+    volume.format = {"format": _OWN_FORMATS[kind][0], "reader": _OWN_FORMATS[kind][1], "orientation": _AS_STORED}
+    return volume
+
+
+def _load_own(path, background, mmap):
     lower = path.name.lower()
     # Check the file before the suffix so that a typo in the name reports "not found", which is the
     # more likely mistake than an unsupported format.
@@ -98,8 +133,9 @@ def _load(path, background, mmap):
     if lower.endswith((".nrrd", ".nhdr")):
         return _load_nrrd(path, background, mmap)
     suffix = "".join(path.suffixes) or "(none)"
+    from .readers import SUFFIXES
     raise VolumeFileError(f"{path}: unsupported volume file suffix {suffix!r}; supported: "
-                          + ", ".join(SUPPORTED_SUFFIXES))
+                          + ", ".join(SUPPORTED_SUFFIXES + tuple(SUFFIXES)) + ", or a DICOM, TIFF or Zarr folder")
 
 
 def load_raw(path, shape_zyx, dtype, spacing=(1.0, 1.0, 1.0), byte_order="little", background=None,
@@ -124,11 +160,11 @@ def _volume(data, spacing, background, name, source):
     # Volume compares dtypes including byte order, so convert first (this copies a big-endian memmap
     # into memory). Volume itself rejects bad dims, dtypes, NaNs and spacings; its messages name the
     # volume, so add the file.
-    if not data.dtype.isnative:
+    if isinstance(data, np.ndarray) and not data.dtype.isnative:
         data = data.astype(data.dtype.newbyteorder("="))
     known = None
     files = getattr(_opened, "files", None)
-    if files and getattr(_opened, "cache", False) and data.ndim == 3:
+    if files and getattr(_opened, "cache", False) and len(data.shape) == 3:
         from .preprocess import known_value_range
         known = known_value_range(tuple(dict.fromkeys(files)), data.shape, data.dtype)
     try:

@@ -4,7 +4,8 @@ and the 2-D histogram. Constant subcubes (the paper's background subcubes, of an
 brick and no octree.
 
 The volume is read in slabs of subcube layers (with the one-row halo its central differences need),
-so a memory-mapped volume larger than memory is preprocessed in about the memory of what is kept.
+so a memory-mapped volume, or a Zarr / HDF5 array (any slab source, slabs.py), larger than memory
+is preprocessed in about the memory of what is kept.
 
 Subcube s along an axis covers cells [s*B, min((s+1)*B, n-1)); its brick holds the (B+1)^3 vertices
 of those cells (the shared faces are duplicated), so a sample never needs a neighbouring brick and
@@ -26,7 +27,7 @@ import numpy as np
 from .atomic import atomic_write
 from .errors import OutputFileError, RenderOptionError, VolumeDataError
 from .options import DEFAULT_SUBCUBE, SUBCUBE_SIZES
-from .slabs import _release, read_rows, rows_per_slab
+from .slabs import read_rows, rows, rows_per_slab
 
 INDEX_FORMAT = 7          # bump when the layout of a cached index changes
 GRADIENT_STEPS = 65535    # gradient magnitudes are kept as uint16 multiples of the index's gradient_unit
@@ -302,14 +303,10 @@ def content_digest(data, progress=None):
     hashlib's digests on CPUs with SHA extensions (1.4 GB/s a core here, BLAKE2b 0.75)."""
     step = rows_per_slab(data)
     starts = range(0, data.shape[0], step)
-    mapping = getattr(data, "_mmap", None) if data.flags.c_contiguous else None
 
     def one(z0):
-        rows = data[z0:z0 + step]
-        digest = hashlib.sha256(np.ascontiguousarray(rows).reshape(-1).view(np.uint8)).digest()
-        if mapping is not None:
-            _release(mapping, rows)
-        return digest
+        with rows(data, z0, z0 + step) as r:
+            return hashlib.sha256(np.ascontiguousarray(r).reshape(-1).view(np.uint8)).digest()
 
     workers = min(PREPROCESS_THREADS, len(starts))
     with ThreadPoolExecutor(workers) as pool:
@@ -594,7 +591,7 @@ def _band(volume, B, grid, s0, s1, y0, y1, slab_rows, h0, unit, dens_edges, dens
         h = 1 << depth
         g = lvl.reshape(layers, h, rows_y, h, grid[2], h, MINMAX).transpose(0, 2, 4, 1, 3, 5, 6)
         nodes = g.reshape(-1, h ** 3, MINMAX)[local]
-        out["octree_density"].append(nodes[..., :2].astype(data.dtype))
+        out["octree_density"].append(nodes[..., :2].astype(volume.dtype))
         out["octree_gradient"].append(nodes[..., 2:].astype(np.uint16))
     return out
 
@@ -638,8 +635,9 @@ class _Growing:
 _BLOCK_BYTES = 64 << 20
 
 
-def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
+def _build(volume, B, progress=None, slab_budget=None):
     t_start = time.perf_counter()
+    slab_budget = SLAB_BUDGET if slab_budget is None else slab_budget
     data = volume.data
     nz, ny, nx = data.shape
     grid = tuple(-(-(n - 1) // B) for n in data.shape)              # subcubes per axis (z, y, x)
@@ -650,7 +648,7 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
         vmin, vmax = vmin - 0.5, vmax + 0.5
     dens_edges = np.linspace(vmin, vmax, HIST_BINS[0] + 1)
     dens_lut = None
-    if data.dtype.kind in "ui":
+    if volume.dtype.kind in "ui":
         lo, hi = volume.value_range
         dens_lut = _histogram_bins(dens_edges, np.arange(int(lo), int(hi) + 1, dtype=np.float64))
 
@@ -658,7 +656,9 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     step = max(1, int(slab_budget // per_layer))
     bands = 1 if step > 1 else min(grid[1], -(-per_layer // max(int(slab_budget), 1)))
     starts = range(0, grid[0], step)
-    fine_hist = np.zeros((HIST_BINS[0], GRADIENT_STEPS + 1), np.int64)
+    # Counts per (density bin, gradient step), as wide as the steps seen so far: all 65536 columns
+    # are 128 MiB, resident at once under transparent huge pages however few are used.
+    fine_hist = np.zeros((HIST_BINS[0], 1), np.int64)
     grown = {name: _Growing() for name in ("brick_subcube", "brick_density", "brick_gradient")}
     levels = int(np.log2(B))
     octree_d, octree_g = [_Growing() for _ in range(levels)], [_Growing() for _ in range(levels)]
@@ -672,7 +672,11 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     pool = ThreadPoolExecutor(workers) if workers > 1 else None
     made = pool.map(make_slab, starts) if pool else map(make_slab, starts)
     for part in (progress(made, "preprocessing", len(starts)) if progress else made):
-        fine_hist[:, :part.fine_hist.shape[1]] += part.fine_hist
+        width = part.fine_hist.shape[1]
+        if width > fine_hist.shape[1]:
+            wider = min(max(width, 2 * fine_hist.shape[1]), GRADIENT_STEPS + 1)
+            fine_hist = np.pad(fine_hist, ((0, 0), (0, wider - fine_hist.shape[1])))
+        fine_hist[:, :width] += part.fine_hist
         for name, g in grown.items():
             g.append(getattr(part, name))
         for j in range(levels):
@@ -715,7 +719,7 @@ def _build(volume, B, progress=None, slab_budget=SLAB_BUDGET):
     seconds = time.perf_counter() - t_start
     return VolumeIndex(
         subcube=B, shape=tuple(data.shape), spacing=tuple(volume.spacing), background=float(volume.background),
-        dtype=np.dtype(data.dtype), data_nbytes=int(data.nbytes), gradient_max=gmax,
+        dtype=volume.dtype, data_nbytes=volume.nbytes, gradient_max=gmax,
         gradient_unit=float(unit),
         value_range=tuple(volume.value_range), hist_density_range=(float(vmin), float(vmax)),
         hist_gradient_range=(0.0, float(ghi)), preprocess_seconds=seconds,

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import VolumeDataError
-from .slabs import slabs
+from .slabs import cast, is_slab_source, slabs
 
 SUPPORTED_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16), np.dtype(np.float32))
 MAX_AXIS = np.iinfo(np.int32).max   # the kernels hold vertices per axis in int32
@@ -27,16 +27,21 @@ class Volume:
 
     def __init__(self, data, spacing=(1.0, 1.0, 1.0), background=None, name="volume", source=None,
                  known_range=None):
-        # A memmap stays one, so that passes over it can release its pages (slabs.read_rows).
-        data = data if isinstance(data, np.memmap) else np.asarray(data)
-        if data.ndim != 3:
-            raise VolumeDataError(f"{name}: volume data must be 3-D (z, y, x), got shape {data.shape}")
-        if data.dtype not in SUPPORTED_DTYPES:
+        """data: a 3-D array, or a slab source (slabs.py) for a volume that is read a slab of z
+        slices at a time and never held in memory as a whole."""
+        # An array stays what it is (a memmap one, so that passes can release its pages); any other
+        # slab source (slabs.py: a zarr or HDF5 array) is kept as it is and read a slab at a time.
+        if not isinstance(data, np.ndarray):
+            data = data if is_slab_source(data) and len(getattr(data, "shape", ())) == 3 else np.asarray(data)
+        if len(data.shape) != 3:
+            raise VolumeDataError(f"{name}: volume data must be 3-D (z, y, x), got shape {tuple(data.shape)}")
+        if np.dtype(data.dtype) not in SUPPORTED_DTYPES:
             raise VolumeDataError(
                 f"{name}: unsupported voxel dtype {data.dtype}; use one of "
                 + ", ".join(str(d) for d in SUPPORTED_DTYPES))
-        if not data.dtype.isnative:
-            data = data.astype(data.dtype.newbyteorder("="))
+        if not np.dtype(data.dtype).isnative:
+            native = np.dtype(data.dtype).newbyteorder("=")
+            data = data.astype(native) if isinstance(data, np.ndarray) else cast(data, native)
         if min(data.shape) < 2:
             raise VolumeDataError(f"{name}: every axis needs at least 2 voxels, got shape_zyx {data.shape}")
         if max(data.shape) > MAX_AXIS:
@@ -49,8 +54,10 @@ class Volume:
         self.spacing = spacing
         self.name = name
         self.source = source
-        # Set by io.load: the stat identity of the files the voxels came from (None for an array).
+        # Set by io.load: the stat identity of the files the voxels came from (None for an array),
+        # and what the file was: {"format", "reader", "orientation"} (readers.py; None for an array).
         self.file_identity = None
+        self.format = None
         self.value_range = (lo, hi)
         self.background = float(lo) if background is None else float(background)
 
@@ -60,7 +67,11 @@ class Volume:
 
     @property
     def dtype(self):
-        return self.data.dtype
+        return np.dtype(self.data.dtype)
+
+    @property
+    def nbytes(self):
+        return int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
 
     @property
     def extent_xyz(self):
@@ -70,7 +81,7 @@ class Volume:
         return np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz])
 
     def __repr__(self):
-        return (f"Volume({self.name!r}, shape_zyx={self.shape}, dtype={self.dtype}, "
+        return (f"Volume({self.name!r}, shape_zyx={tuple(self.shape)}, dtype={self.dtype}, "
                 f"spacing_zyx={self.spacing}, range={self.value_range})")
 
 
@@ -95,11 +106,11 @@ def check_spacing(spacing, where, field="spacing_zyx", error=VolumeDataError):
 
 
 def _checked_range(data, name):
-    """(min, max) of the voxels, refusing NaN and infinities, a slab at a time (a mapped volume
-    larger than memory never becomes resident as a whole)."""
+    """(min, max) of the voxels, refusing NaN and infinities, a slab at a time (a mapped volume or
+    a slab source larger than memory never becomes resident as a whole)."""
     lo, hi = np.inf, -np.inf
     for z0, slab in slabs(data):
-        if data.dtype.kind == "f":
+        if slab.dtype.kind == "f":
             finite = np.isfinite(slab)
             if not finite.all():
                 bad = np.argwhere(~finite)[0] + (z0, 0, 0)

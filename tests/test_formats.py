@@ -1,0 +1,520 @@
+"""tilecast.readers: every format written here by its own library's writer (nibabel, pydicom,
+tifffile, SimpleITK, zarr, h5py, pynrrd, vtk), with anisotropic spacing and an asymmetric phantom
+(no symmetry hides an axis swap or a flip), compared with the same array from .npy: identical data,
+spacing and rendered image. Then out-of-core preprocessing of a Zarr / HDF5 volume within the
+memory bound of a mapped raw file, and bad input: one clear error, nothing written."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tilecast as tc
+from tilecast.cli import main as cli_main
+from tilecast.errors import VolumeFileError
+from tilecast.readers import OrientationWarning
+
+SPACING = (2.0, 0.75, 0.5)             # (sz, sy, sx): exact in binary, TIFF rationals and DICOM strings
+SHAPE = (10, 13, 17)                    # (nz, ny, nx): all different
+
+
+def phantom(dtype=np.int16):
+    """CT-like values: a ramp along x and y (different slopes), a box in one corner and a ball off
+    centre, so any flip or axis swap changes the data."""
+    z, y, x = np.indices(SHAPE)
+    v = -1000 + 40 * x + 11 * y + 3 * z
+    v = np.where((z >= 1) & (z < 4) & (y >= 2) & (y < 6) & (x >= 11) & (x < 15), 2500, v)
+    v = np.where((z - 6) ** 2 + (y - 8) ** 2 + (x - 5) ** 2 <= 9, 1800, v)
+    if np.dtype(dtype) == np.uint16:
+        v = v + 1000
+    return v.astype(dtype)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The phantom's volume and rendered image, loaded from .npy."""
+    folder = tmp_path_factory.mktemp("ref")
+    images = {}
+
+    def image(dtype=np.int16):
+        key = np.dtype(dtype).name
+        if key not in images:
+            np.save(folder / f"p_{key}.npy", phantom(dtype))
+            vol = tc.Volume(tc.load(folder / f"p_{key}.npy").data, SPACING)
+            images[key] = render(vol)
+        return images[key]
+    return image
+
+
+def render(vol):
+    renderer = tc.Renderer(vol, cache=False)
+    cam = tc.Camera.paper_view(vol, zenith=45, azimuth=102, distance="far", width=48, height=48)
+    return renderer.render(tc.default_transfer_function(renderer.index), cam).rgba
+
+
+def check_same(vol, reference, dtype=np.int16, spacing=SPACING, data=None):
+    want = phantom(dtype) if data is None else data
+    got = np.asarray(vol.data)
+    assert got.dtype == want.dtype and got.shape == want.shape
+    assert np.array_equal(got, want)
+    assert vol.spacing == tuple(spacing)
+    if data is None:
+        assert np.array_equal(render(vol), reference(dtype))
+    for key in ("format", "reader", "orientation"):
+        assert vol.format[key]
+
+
+# ------------------------------------------------------------------ writers of each format
+
+def write_nifti(path, arr, spacing=SPACING, affine=None, slope=None, inter=None):
+    nib = pytest.importorskip("nibabel")
+    sz, sy, sx = spacing
+    img = nib.Nifti1Image(arr.T, np.diag([sx, sy, sz, 1.0]) if affine is None else affine, dtype=arr.dtype)
+    if slope is not None:
+        img.header.set_slope_inter(slope, inter)
+    img.header.set_zooms((sx, sy, sz))
+    nib.save(img, str(path))
+    return path
+
+
+def write_dicom(folder, arr, spacing=SPACING, slope=1, inter=-1024, series_uid=None, iop=(1, 0, 0, 0, 1, 0),
+                positions=None, pixel_spacing=None, order=None):
+    """One CT slice per file, named in a shuffled order (so only the positions give the order), with
+    a SliceThickness that is wrong on purpose: the spacing must come from the positions."""
+    pydicom = pytest.importorskip("pydicom")
+    from pydicom.dataset import FileDataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+    folder.mkdir(parents=True, exist_ok=True)
+    sz, sy, sx = spacing
+    nz, ny, nx = arr.shape
+    raw = ((arr.astype(np.float64) - inter) / slope).astype(np.int16)
+    series_uid = series_uid or generate_uid()
+    study = generate_uid()
+    names = np.random.default_rng(5).permutation(nz) if order is None else order
+    for z in range(nz):
+        meta = FileMetaDataset()
+        meta.MediaStorageSOPClassUID = CTImageStorage
+        meta.MediaStorageSOPInstanceUID = generate_uid()
+        meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        path = folder / f"IM{names[z]:04d}_{series_uid[-6:]}"
+        ds = FileDataset(str(path), {}, file_meta=meta, preamble=b"\0" * 128)
+        ds.SOPClassUID, ds.SOPInstanceUID = CTImageStorage, meta.MediaStorageSOPInstanceUID
+        ds.StudyInstanceUID, ds.SeriesInstanceUID, ds.Modality = study, series_uid, "CT"
+        ds.SeriesDescription = "phantom"
+        ds.Rows, ds.Columns = ny, nx
+        ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+        ds.PixelSpacing = list(pixel_spacing[z]) if pixel_spacing is not None else [sy, sx]
+        ds.SliceThickness = 9.0
+        ds.ImageOrientationPatient = list(iop[z] if isinstance(iop[0], (list, tuple)) else iop)
+        ds.ImagePositionPatient = list(positions[z]) if positions is not None else [-20.0, 30.0, 5.0 + z * sz]
+        ds.RescaleSlope, ds.RescaleIntercept = slope, inter
+        ds.InstanceNumber = int(names[z]) + 1
+        ds.PixelData = raw[z].astype("<i2").tobytes()
+        ds.save_as(str(path), enforce_file_format=True)
+    return folder
+
+
+# ------------------------------------------------------------------ each format against .npy
+
+@pytest.mark.parametrize("suffix", [".nii", ".nii.gz"])
+def test_nifti(tmp_path, reference, suffix):
+    vol = tc.load(write_nifti(tmp_path / f"p{suffix}", phantom()))
+    check_same(vol, reference)
+    assert vol.format["orientation"] == "RAS+" and "nibabel" in vol.format["reader"]
+
+
+def test_nifti_scaling_slope_and_intercept(tmp_path, reference):
+    """scl_slope / scl_inter applied: whole ones keep int16, a fractional slope gives float32."""
+    want = phantom()
+    raw = ((want.astype(np.int64) + 1024) // 2).astype(np.int16)
+    want = (raw.astype(np.int64) * 2 - 1024).astype(np.int16)          # what the file holds exactly
+    check_same(tc.load(write_nifti(tmp_path / "s.nii.gz", raw, slope=2.0, inter=-1024.0)), reference, data=want)
+    vol = tc.load(write_nifti(tmp_path / "f.nii.gz", raw, slope=0.25, inter=3.5))
+    check_same(vol, reference, data=(raw.astype(np.float64) * 0.25 + 3.5).astype(np.float32))
+
+
+def test_nifti_flipped_and_permuted_axes_become_ras(tmp_path):
+    """An axis-aligned affine that runs i to the left and j, k swapped is reoriented to RAS+: the
+    expected array is the phantom flipped in x with y and z exchanged (closed form)."""
+    want = phantom()
+    sz, sy, sx = SPACING
+    # file voxel (i, j, k) -> world: i along -x (L), j along +z (S), k along +y (A)
+    affine = np.array([[-sx, 0, 0, 0], [0, 0, sz, 0], [0, sy, 0, 0], [0, 0, 0, 1.0]])
+    stored = np.ascontiguousarray(np.flip(want, 2).transpose(1, 0, 2))   # (k=y, j=z, i) as data[k, j, i]
+    nib = pytest.importorskip("nibabel")
+    img = nib.Nifti1Image(stored.T, affine, dtype=np.int16)
+    img.header.set_zooms((sx, sz, sy))
+    nib.save(img, str(tmp_path / "o.nii"))
+    vol = tc.load(tmp_path / "o.nii")
+    assert np.array_equal(np.asarray(vol.data), want) and vol.spacing == SPACING
+    assert vol.format["orientation"].startswith("RAS+ (file axes LSA")
+
+
+def test_nifti_oblique_affine_warns_and_stays_in_voxel_space(tmp_path):
+    sz, sy, sx = SPACING
+    c, s = np.cos(np.radians(20)), np.sin(np.radians(20))
+    affine = np.diag([sx, sy, sz, 1.0])
+    affine[:2, :2] = np.array([[c, -s], [s, c]]) @ np.diag([sx, sy])
+    with pytest.warns(OrientationWarning, match="oblique to RAS"):
+        vol = tc.load(write_nifti(tmp_path / "ob.nii.gz", phantom(), affine=affine))
+    assert np.array_equal(np.asarray(vol.data), phantom()) and vol.spacing == SPACING
+    assert vol.format["orientation"].startswith("voxel space")
+
+
+def test_dicom_series(tmp_path, reference):
+    vol = tc.load(write_dicom(tmp_path / "ct", phantom()))
+    check_same(vol, reference)
+    assert vol.format["orientation"] == "LPS+" and "pydicom" in vol.format["reader"]
+
+
+def test_dicom_fractional_rescale_gives_float32_and_descending_positions(tmp_path, reference):
+    """Slices listed head first (positions descending along the normal) still come out in order."""
+    want = phantom()
+    sz = SPACING[0]
+    positions = [[0.0, 0.0, 100.0 + z * sz] for z in range(SHAPE[0])]
+    raw = ((want.astype(np.float64) + 1024) / 0.5).astype(np.int16)
+    vol = tc.load(write_dicom(tmp_path / "ct", want, slope=0.5, inter=-1024, positions=positions,
+                              order=np.arange(SHAPE[0])[::-1]))
+    check_same(vol, reference, data=(raw.astype(np.float64) * 0.5 - 1024).astype(np.float32))
+
+
+def test_dicom_choose_series(tmp_path, reference):
+    write_dicom(tmp_path / "ct", phantom(), series_uid="1.2.3.4")
+    write_dicom(tmp_path / "ct", phantom()[:, :, ::-1].copy(), series_uid="1.2.3.5")
+    check_same(tc.load(tmp_path / "ct", series="1.2.3.4"), reference)
+    vol = tc.load(tmp_path / "ct", series="1.2.3.5")
+    assert np.array_equal(np.asarray(vol.data), phantom()[:, :, ::-1])
+
+
+def test_tiff_multipage_ome(tmp_path, reference):
+    tifffile = pytest.importorskip("tifffile")
+    sz, sy, sx = SPACING
+    tifffile.imwrite(tmp_path / "p.ome.tif", phantom(), photometric="minisblack",
+                     metadata={"axes": "ZYX", "PhysicalSizeX": sx, "PhysicalSizeY": sy, "PhysicalSizeZ": sz})
+    check_same(tc.load(tmp_path / "p.ome.tif"), reference)
+
+
+def test_tiff_multipage_imagej(tmp_path, reference):
+    tifffile = pytest.importorskip("tifffile")
+    sz, sy, sx = SPACING
+    tifffile.imwrite(tmp_path / "p.tif", phantom(np.uint16), imagej=True, resolution=(1 / sx, 1 / sy),
+                     metadata={"spacing": sz, "unit": "um", "axes": "ZYX"})
+    check_same(tc.load(tmp_path / "p.tif"), reference, np.uint16)
+
+
+def test_tiff_folder_of_slices(tmp_path, reference):
+    """Slices in natural name order (9 before 10), each an ImageJ TIFF with the stack's spacing."""
+    tifffile = pytest.importorskip("tifffile")
+    sz, sy, sx = SPACING
+    (tmp_path / "stack").mkdir()
+    for z, sl in enumerate(phantom(np.uint16)):
+        tifffile.imwrite(tmp_path / "stack" / f"slice_{z + 1}.tif", sl, imagej=True, resolution=(1 / sx, 1 / sy),
+                         metadata={"spacing": sz, "unit": "um"})
+    check_same(tc.load(tmp_path / "stack"), reference, np.uint16)
+
+
+@pytest.mark.parametrize("suffix", [".mha", ".mhd"])
+def test_metaimage(tmp_path, reference, suffix):
+    sitk = pytest.importorskip("SimpleITK")
+    img = sitk.GetImageFromArray(phantom())
+    img.SetSpacing(SPACING[::-1])
+    sitk.WriteImage(img, str(tmp_path / f"p{suffix}"))
+    vol = tc.load(tmp_path / f"p{suffix}")
+    check_same(vol, reference)
+    assert vol.format["orientation"] == "LPS+"
+
+
+def _ome_zarr(path, arr, zarr_format):
+    zarr = pytest.importorskip("zarr")
+    g = zarr.open_group(str(path), mode="w", zarr_format=zarr_format)
+    levels = [arr, arr[::2, ::2, ::2]]
+    for i, a in enumerate(levels):
+        z = g.create_array(str(i), shape=a.shape, dtype=a.dtype, chunks=(3, 7, 17))
+        z[:] = a
+    sz, sy, sx = SPACING
+    ms = [{"version": "0.4", "axes": [{"name": n, "type": "space", "unit": "micrometer"} for n in "zyx"],
+           "datasets": [{"path": str(i), "coordinateTransformations": [
+               {"type": "scale", "scale": [sz * 2 ** i, sy * 2 ** i, sx * 2 ** i]}]} for i in range(2)]}]
+    if zarr_format == 2:
+        g.attrs["multiscales"] = ms
+    else:
+        ms[0].pop("version")
+        g.attrs["ome"] = {"version": "0.5", "multiscales": ms}
+    return path
+
+
+@pytest.mark.parametrize("zarr_format", [2, 3])
+def test_ome_zarr_levels(tmp_path, reference, zarr_format):
+    path = _ome_zarr(tmp_path / "p.zarr", phantom(), zarr_format)
+    vol = tc.load(path)
+    assert not isinstance(vol.data, np.ndarray)            # read a slab at a time, never whole
+    check_same(vol, reference)
+    coarse = tc.load(path, level=1)
+    assert np.array_equal(np.asarray(coarse.data), phantom()[::2, ::2, ::2])
+    assert coarse.spacing == tuple(2 * s for s in SPACING)
+
+
+def test_plain_zarr_array(tmp_path):
+    zarr = pytest.importorskip("zarr")
+    a = zarr.create_array(store=str(tmp_path / "a.zarr"), shape=SHAPE, dtype="int16", chunks=(4, 13, 17))
+    a[:] = phantom()
+    vol = tc.load(tmp_path / "a.zarr")
+    assert np.array_equal(np.asarray(vol.data), phantom()) and vol.spacing == (1.0, 1.0, 1.0)
+
+
+def test_hdf5_dataset(tmp_path, reference):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        d = f.create_dataset("scans/ct", data=phantom().astype(">i2"), chunks=(3, 13, 17), compression="gzip")
+        d.attrs["element_size_um"] = SPACING
+        f.create_dataset("scans/label", data=np.zeros((4, 4), np.uint8))
+    vol = tc.load(f"{tmp_path / 'p.h5'}:/scans/ct")
+    assert not isinstance(vol.data, np.ndarray)
+    check_same(vol, reference)
+    check_same(tc.load(tmp_path / "p.h5"), reference)         # the only 3-D dataset in the file
+
+
+def test_nrrd_written_by_pynrrd_read_by_tilecast(tmp_path, reference):
+    """The hand-written NRRD parser (kept: see io.py) against pynrrd's writer."""
+    nrrd = pytest.importorskip("nrrd")
+    sz, sy, sx = SPACING
+    for encoding in ("raw", "gzip"):
+        path = tmp_path / f"p_{encoding}.nrrd"
+        nrrd.write(str(path), phantom(), {"encoding": encoding, "space dimension": 3,
+                                          "space directions": np.diag([sx, sy, sz])}, index_order="C")
+        check_same(tc.load(path), reference)
+
+
+def test_vti(tmp_path, reference):
+    pytest.importorskip("vtk", reason="vtk is not installed (pip install 'tilecast[vtk]'); .vti untested")
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
+    img = vtkImageData()
+    img.SetDimensions(SHAPE[2], SHAPE[1], SHAPE[0])
+    img.SetSpacing(SPACING[::-1])
+    img.GetPointData().SetScalars(numpy_to_vtk(phantom().reshape(-1), deep=True))
+    w = vtkXMLImageDataWriter()
+    w.SetFileName(str(tmp_path / "p.vti"))
+    w.SetInputData(img)
+    assert w.Write() == 1
+    check_same(tc.load(tmp_path / "p.vti"), reference)
+
+
+def test_info_prints_format_reader_spacing_orientation(tmp_path, capsys):
+    path = write_nifti(tmp_path / "p.nii.gz", phantom())
+    assert cli_main(["info", str(path), "--json", "-q"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["format"] == "NIfTI-1" and info["reader"].startswith("nibabel ")
+    assert info["orientation"] == "RAS+" and info["spacing_zyx"] == list(SPACING)
+    assert cli_main(["info", str(path), "-q"]) == 0
+    text = capsys.readouterr().out
+    assert "NIfTI-1" in text and "nibabel" in text and "RAS+" in text
+
+
+def test_cli_prints_oblique_warning_on_stderr(tmp_path, capsys):
+    sz, sy, sx = SPACING
+    affine = np.array([[sx, 0, 0.3, 0], [0, sy, 0, 0], [-0.3, 0, sz, 0], [0, 0, 0, 1.0]])
+    path = write_nifti(tmp_path / "ob.nii.gz", phantom(), affine=affine)
+    assert cli_main(["info", str(path), "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "tilecast: warning:" in err and "oblique" in err and "ob.nii.gz" in err
+
+
+# ------------------------------------------------------------------ out of core
+
+_RSS_SCRIPT = textwrap.dedent("""
+    import json, resource, sys
+    import numpy as np
+    import tilecast as tc, tilecast.preprocess as P, tilecast.slabs as S
+    import zarr, h5py  # imported before the baseline: their own memory is not the volume's
+    P.SLAB_BUDGET, S.SLAB_BYTES, P.PREPROCESS_THREADS = int(sys.argv[2]), int(sys.argv[3]), 1
+    peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    # A small volume of the same format first, so that the baseline holds the libraries' code and
+    # first-use buffers (file-backed pages of their shared objects count as resident too).
+    P.build_index(tc.load(sys.argv[4], cache=False, mmap=True), cache=False)
+    base = peak()
+    vol = tc.load(sys.argv[1], cache=False, mmap=True)
+    idx = P.build_index(vol, cache=False)
+    kept = [idx.brick_density, idx.brick_gradient, *idx.octree_density, *idx.octree_gradient, idx.brick_of,
+            idx.brick_subcube, *idx.bono_levels]
+    print(json.dumps({"growth": peak() - base, "kept": sum(a.nbytes for a in kept),
+                      "largest": max(a.nbytes for a in kept), "data": vol.nbytes,
+                      "array": isinstance(vol.data, np.ndarray), "bricks": idx.n_bricks}))
+""")
+
+
+def _big_phantom(shape):
+    """Mostly constant (few bricks are kept) and smooth (few gradient steps), different in every slab."""
+    nz, ny, nx = shape
+    z, y, x = np.ogrid[:nz, :ny, :nx]
+    taper = np.clip((24 - y) / 16.0, 0, 1)
+    return np.rint(200 * (x / (nx - 1)) * taper * (0.6 + 0.4 * np.sin(z / 40.0))).astype(np.uint8)
+
+
+@pytest.mark.parametrize("kind", ["raw", "zarr", "hdf5"])
+def test_out_of_core_peak_memory(tmp_path, kind):
+    """A volume 8x the slab budget is preprocessed with peak RSS growth within the documented bound
+    (docs/large-volumes.md): what is kept, the largest kept array once more while it is joined, one
+    slab's temporaries per thread and a slab of input, plus 16 MiB for the libraries' buffers. The
+    same check for a memory-mapped raw file and for the Zarr and HDF5 readers."""
+    shape = (1024, 256, 256)                # 64 MiB of uint8
+    budget, read = 8 << 20, 1 << 20
+
+    def write(name, arr):
+        if kind == "raw":
+            arr.tofile(tmp_path / f"{name}.raw")
+            (tmp_path / f"{name}.json").write_text(json.dumps({"shape_zyx": list(arr.shape), "dtype": "uint8"}))
+            return tmp_path / f"{name}.json"
+        if kind == "zarr":
+            zarr = pytest.importorskip("zarr")
+            z = zarr.create_array(store=str(tmp_path / f"{name}.zarr"), shape=arr.shape, dtype="uint8",
+                                  chunks=(16, 256, 256))
+            z[:] = arr
+            return tmp_path / f"{name}.zarr"
+        h5py = pytest.importorskip("h5py")
+        with h5py.File(tmp_path / f"{name}.h5", "w") as f:
+            f.create_dataset("v", data=arr, chunks=(16, 256, 256), compression="gzip", compression_opts=1)
+        return f"{tmp_path / f'{name}.h5'}:/v"
+
+    target = write("v", _big_phantom(shape))
+    warm = write("warm", _big_phantom((64,) + shape[1:]))
+    env = dict(os.environ, TILECAST_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(target), str(budget), str(read), str(warm)],
+                         capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["array"] == (kind == "raw")
+    bound = got["kept"] + got["largest"] + budget + read + (16 << 20)
+    assert bound < got["kept"] + got["data"]              # the bound excludes a resident volume
+    assert got["growth"] <= bound, (got, bound)
+
+
+# ------------------------------------------------------------------ bad input
+
+def cli_error(capsys, tmp_path, path, *extra):
+    """tilecast render on a bad input: exit 2, one line naming the problem, nothing written."""
+    out = tmp_path / "out.png"
+    code = cli_main(["render", str(path), "-o", str(out), "--size", "16", "-q", *extra])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.startswith("tilecast: error: ") and "Traceback" not in err
+    assert not out.exists()
+    return err
+
+
+def test_missing_library_names_the_extra(tmp_path, capsys, monkeypatch):
+    path = write_nifti(tmp_path / "x.nii.gz", phantom())
+    monkeypatch.setitem(sys.modules, "nibabel", None)          # import nibabel now raises ImportError
+    err = cli_error(capsys, tmp_path, path)
+    assert f'reading {path} needs nibabel: pip install "tilecast[nifti]"' in err
+
+
+@pytest.mark.parametrize("fmt", ["nii.gz", "nii", "tif", "mha", "h5", "zarr", "dicom"])
+def test_corrupt_file(tmp_path, capsys, fmt):
+    arr = phantom()
+    if fmt in ("nii.gz", "nii"):
+        path = write_nifti(tmp_path / f"c.{fmt}", arr)
+        blob = path.read_bytes()
+        path.write_bytes(blob[: len(blob) // 2])               # cut short
+        want = "c." + fmt
+    elif fmt == "tif":
+        tifffile = pytest.importorskip("tifffile")
+        path = tmp_path / "c.tif"
+        tifffile.imwrite(path, arr, photometric="minisblack")
+        blob = bytearray(path.read_bytes())
+        blob[4:8] = b"\xff\xff\xff\x7f"                          # first IFD offset past the end
+        path.write_bytes(bytes(blob))
+        want = "c.tif"
+    elif fmt == "mha":
+        sitk = pytest.importorskip("SimpleITK")
+        path = tmp_path / "c.mha"
+        sitk.WriteImage(sitk.GetImageFromArray(arr), str(path))
+        blob = path.read_bytes()
+        path.write_bytes(blob[: len(blob) - 100])
+        want = "c.mha"
+    elif fmt == "h5":
+        path = tmp_path / "c.h5"
+        path.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 200)
+        want = "c.h5"
+    elif fmt == "zarr":
+        path = _ome_zarr(tmp_path / "c.zarr", arr, 2)
+        chunk = next(p for p in (path / "0").iterdir() if not p.name.startswith("."))
+        chunk.write_bytes(b"garbage")
+        want = "c.zarr"
+    else:
+        path = write_dicom(tmp_path / "ct", arr)
+        victim = sorted(path.iterdir())[3]
+        victim.write_bytes(victim.read_bytes()[:300])
+        want = victim.name
+    err = cli_error(capsys, tmp_path, path)
+    assert want in err
+
+
+def test_dicom_two_series_needs_series(tmp_path, capsys):
+    write_dicom(tmp_path / "ct", phantom(), series_uid="1.2.3.4")
+    write_dicom(tmp_path / "ct", phantom(), series_uid="1.2.3.5")
+    err = cli_error(capsys, tmp_path, tmp_path / "ct")
+    assert "2 DICOM series" in err and "1.2.3.4" in err and "1.2.3.5" in err and "--series" in err
+    assert "no series '9.9'" in cli_error(capsys, tmp_path, tmp_path / "ct", "--series", "9.9")
+
+
+def test_dicom_missing_slice(tmp_path, capsys):
+    folder = write_dicom(tmp_path / "ct", phantom(), order=np.arange(SHAPE[0]))
+    (folder / sorted(os.listdir(folder))[4]).unlink()
+    err = cli_error(capsys, tmp_path, folder)
+    assert "missing slice" in err and "jump by 4" in err and "ImagePositionPatient" in err
+
+
+def test_dicom_mixed_pixel_spacing(tmp_path, capsys):
+    ps = [[SPACING[1], SPACING[2]]] * SHAPE[0]
+    ps[6] = [0.8, 0.5]
+    err = cli_error(capsys, tmp_path, write_dicom(tmp_path / "ct", phantom(), pixel_spacing=ps))
+    assert "mixed pixel spacing" in err and "[0.8, 0.5]" in err
+
+
+def test_dicom_non_parallel_slices(tmp_path, capsys):
+    c, s = np.cos(np.radians(5)), np.sin(np.radians(5))
+    iop = [(1, 0, 0, 0, 1, 0)] * SHAPE[0]
+    iop[2] = (c, s, 0, -s, c, 0)
+    err = cli_error(capsys, tmp_path, write_dicom(tmp_path / "ct", phantom(), iop=iop))
+    assert "not parallel" in err and "ImageOrientationPatient" in err
+
+
+def test_tiff_slices_of_different_sizes(tmp_path, capsys):
+    tifffile = pytest.importorskip("tifffile")
+    (tmp_path / "stack").mkdir()
+    for z, sl in enumerate(phantom(np.uint16)):
+        tifffile.imwrite(tmp_path / "stack" / f"s{z:02d}.tif", sl if z != 7 else sl[:, :-1])
+    err = cli_error(capsys, tmp_path, tmp_path / "stack")
+    assert "s07.tif" in err and "16x13" in err and "17x13" in err
+
+
+@pytest.mark.parametrize("dataset, words", [("/flat", "shape (13, 17), not a 3-D volume"),
+                                            ("/grp", "HDF5 group, not a dataset"),
+                                            ("/nope", "no such dataset")])
+def test_hdf5_path_that_is_not_a_3d_dataset(tmp_path, capsys, dataset, words):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        f.create_dataset("flat", data=phantom()[0])
+        f.create_group("grp")
+    err = cli_error(capsys, tmp_path, f"{tmp_path / 'p.h5'}:{dataset}")
+    assert f"p.h5:{dataset}" in err and words in err
+
+
+def test_hdf5_without_dataset_and_no_3d_one(tmp_path, capsys):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        f.create_dataset("flat", data=phantom()[0])
+    assert "holds 0 3-D datasets" in cli_error(capsys, tmp_path, tmp_path / "p.h5")
+
+
+def test_zarr_level_out_of_range(tmp_path, capsys):
+    path = _ome_zarr(tmp_path / "p.zarr", phantom(), 2)
+    assert "levels 0 to 1" in cli_error(capsys, tmp_path, path, "--level", "2")
