@@ -17,13 +17,8 @@ pytest.importorskip("aiohttp", reason="tilecast view needs the 'view' extra (aio
 pytest.importorskip("simplejpeg", reason="tilecast view needs the 'view' extra (simplejpeg)")
 webdriver = pytest.importorskip("selenium.webdriver", reason="the browser tests need selenium (the 'test' extra)")
 
-import tilecast as tc  # noqa: E402
-from tilecast import procedural  # noqa: E402
-from tilecast.viewer.engine import Engine  # noqa: E402
-from tilecast.viewer.server import Server  # noqa: E402
 
-from conftest import device_spec  # noqa: E402
-from test_viewer import png_pixels  # noqa: E402
+from test_viewer import png_pixels, viewer, volume_file  # noqa: E402,F401 (the server's fixtures)
 
 SIZE = 128
 
@@ -35,23 +30,6 @@ def _binaries():
         pytest.skip("the browser tests need Debian's chromium and chromium-driver (apt-get install chromium "
                     "chromium-driver; .ci/run does it where apt-get can): not installed here")
     return browser, driver
-
-
-@pytest.fixture(scope="module")
-def volume_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("browser") / "shell.npy"
-    np.save(path, procedural.spherical_shell(40).data)
-    return path
-
-
-@pytest.fixture(scope="module")
-def server(volume_file):
-    engine = Engine(tc.load(volume_file), volume_file, device=device_spec())
-    srv = Server(engine)
-    srv.start()
-    yield srv
-    srv.stop()
-    engine.close()
 
 
 @pytest.fixture(scope="module")
@@ -120,10 +98,10 @@ def open_page(d, server):
     return d
 
 
-def test_page_loads_and_drag_orbits(browser, server):
+def test_page_loads_and_drag_orbits(browser, viewer):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
-    d = open_page(browser, server)
+    d = open_page(browser, viewer)
     assert d.execute_script("return document.querySelector('[data-role=frame]').width") == SIZE
     camera_before = d.find_element(By.CSS_SELECTOR, "[data-role=camera]").text
     image_before = canvas_pixels(d)
@@ -165,12 +143,12 @@ def _place_gaussian_on_peak(d, server):
     return spec, density, (d1 - d0)
 
 
-def test_widget_on_a_histogram_peak_changes_the_image(browser, server):
+def test_widget_on_a_histogram_peak_changes_the_image(browser, viewer):
     from selenium.webdriver.common.by import By
-    d = open_page(browser, server)
+    d = open_page(browser, viewer)
     image_before = canvas_pixels(d)
     hist_before = canvas_pixels(d, "histogram")
-    spec, density, span = _place_gaussian_on_peak(d, server)
+    spec, density, span = _place_gaussian_on_peak(d, viewer)
     assert [w["type"] for w in spec["widgets"]] == ["gaussian"]
     assert abs(spec["widgets"][0]["center"][0] - density) < 0.02 * span
     assert "widgets" in d.find_element(By.CSS_SELECTOR, "[data-role=tf-kind]").text
@@ -178,14 +156,14 @@ def test_widget_on_a_histogram_peak_changes_the_image(browser, server):
     assert not np.array_equal(canvas_pixels(d), image_before)
 
 
-def test_saved_tf_and_png_equal_tilecast_render(browser, server, downloads, tmp_path):
+def test_saved_tf_and_png_equal_tilecast_render(browser, viewer, downloads, tmp_path):
     """Save TF and download PNG; the page's command line, run with the saved TF, writes the same
     pixels, and the saved JSON is the TF the page holds."""
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     from tilecast.cli import main
-    d = open_page(browser, server)
-    spec, _, _ = _place_gaussian_on_peak(d, server)
+    d = open_page(browser, viewer)
+    spec, _, _ = _place_gaussian_on_peak(d, viewer)
     canvas = d.find_element(By.CSS_SELECTOR, "[data-role=frame]")
     before = last_id(d)
     ActionChains(d).move_to_element(canvas).click_and_hold().move_by_offset(-30, 20).release().perform()
@@ -202,7 +180,7 @@ def test_saved_tf_and_png_equal_tilecast_render(browser, server, downloads, tmp_
     assert json.loads(tf_path.read_text()) == spec
     command = d.find_element(By.CSS_SELECTOR, "[data-role=command]").text
     argv = shlex.split(command)
-    assert argv[:3] == ["tilecast", "render", str(server.engine.volume_arg)], command
+    assert argv[:3] == ["tilecast", "render", str(viewer.engine.volume_arg)], command
     argv[argv.index("--tf") + 1] = str(tf_path)
     out = tmp_path / "render.png"
     argv[-1] = str(out)
