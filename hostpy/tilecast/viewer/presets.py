@@ -29,7 +29,7 @@ def _round(v, digits=4):
 
 def _peaks(profile, count, floor):
     """Indices of up to `count` local maxima of a 1-D profile above `floor`, highest first, at least
-    4 bins apart."""
+    a sixteenth of the profile apart (one boundary's two flanks are one peak)."""
     p = np.asarray(profile, np.float64)
     left = np.concatenate([[-np.inf], p[:-1]])
     right = np.concatenate([p[1:], [-np.inf]])
@@ -37,7 +37,7 @@ def _peaks(profile, count, floor):
     cand = cand[np.argsort(-p[cand], kind="stable")]
     chosen = []
     for i in cand[:64]:                 # a few dozen candidates at most: a short loop over peaks
-        if all(abs(int(i) - j) >= 4 for j in chosen):
+        if all(abs(int(i) - j) >= max(4, p.size // 16) for j in chosen):
             chosen.append(int(i))
         if len(chosen) == count:
             break

@@ -377,6 +377,12 @@ export function mount(root, transport, opts = {}) {
         ctx.beginPath(); ctx.arc(X(p[0]), YA(p[4]), 5, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
       });
     }
+    const { d: dr, g: gr } = axes(), fmt = (v) => Math.abs(v) >= 1000 || (v && Math.abs(v) < 0.01) ? v.toExponential(2) : +v.toFixed(2);
+    ctx.font = "11px sans-serif"; ctx.fillStyle = "#9ab";
+    ctx.textAlign = "left"; ctx.fillText(`density ${fmt(dr[0])}`, 4, hcanvas.height - 4);
+    ctx.textAlign = "right"; ctx.fillText(`${fmt(dr[1])}`, hcanvas.width - 4, hcanvas.height - 4);
+    ctx.fillText(kind === "points" ? "opacity 1" : `|∇| ${fmt(gr[1])}`, hcanvas.width - 4, 12);
+    ctx.textAlign = "left";
     if (S.armed) { ctx.fillStyle = "#ffe000"; ctx.font = "12px sans-serif"; ctx.fillText(`click to place a ${S.armed}`, 6, 14); }
   }
 
