@@ -8,15 +8,12 @@ import os
 import subprocess
 import sys
 import textwrap
-import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import tilecast as tc
 from tilecast.cli import main as cli_main
-from tilecast.errors import VolumeFileError
 from tilecast.readers import OrientationWarning
 
 SPACING = (2.0, 0.75, 0.5)             # (sz, sy, sx): exact in binary, TIFF rationals and DICOM strings

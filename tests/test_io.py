@@ -845,3 +845,48 @@ def test_nrrd_byte_skip_past_the_end_of_the_data(tmp_path):
     (tmp_path / "v.raw").write_bytes(nrrd_payload(arr))
     with expect(VolumeFileError, "v.raw", "byte skip 1000 goes past the end of its 60 bytes"):
         load(write_nhdr(tmp_path, arr, "byte skip: 1000", "data file: v.raw"))
+
+
+# ---------------------------------------------------------------- slab sources (out of core)
+
+def test_volume_takes_a_slab_source(monkeypatch):
+    """A slab source is read a few z slices at a time, never whole, and gives the array's range,
+    content digest and index."""
+    import tilecast.slabs as slabs
+    from tilecast.preprocess import _build, content_digest
+    monkeypatch.setattr(slabs, "SLAB_BYTES", 1)          # one z slice per slab for the passes that read
+    arr = sample("int16", shape=(17, 12, 10))
+    reads = []
+
+    def read(z0, z1):
+        reads.append(z1 - z0)
+        return arr[z0:z1].copy()
+    src = slabs.SlabView(arr.shape, arr.dtype, read)
+    vol = tc.Volume(src, spacing=(2.0, 1.0, 0.5))
+    assert vol.data is src and vol.nbytes == arr.nbytes
+    assert vol.value_range == (float(arr.min()), float(arr.max())) and max(reads) == 1
+    assert content_digest(src) == content_digest(arr)
+    reads.clear()
+    whole, sliced = _build(tc.Volume(arr, (2.0, 1.0, 0.5)), 4), _build(vol, 4, slab_budget=1)
+    assert max(reads) < arr.shape[0]
+    for name in ("brick_of", "brick_density", "brick_gradient", "histogram"):
+        assert np.array_equal(getattr(whole, name), getattr(sliced, name)), name
+
+
+def test_slab_source_that_breaks_the_protocol():
+    import tilecast.slabs as slabs
+    arr = sample("uint8")
+    src = slabs.SlabView(arr.shape, arr.dtype, lambda z0, z1: arr[z0:z1, :2])
+    with expect(VolumeDataError, "z slices 0:", "shape (3, 2, 5)"):
+        tc.Volume(src)
+
+
+def test_mapped_pages_are_found_through_base(tmp_path):
+    """slabs releases a memmap's pages through ndarray.base, for views of it too (a NIfTI transpose)."""
+    import mmap as mmap_module
+    import tilecast.slabs as slabs
+    np.save(tmp_path / "m.npy", np.asfortranarray(sample("uint16")))
+    mapped = np.load(tmp_path / "m.npy", mmap_mode="r")
+    assert isinstance(slabs._mapping(np.asarray(mapped.T[0:2])), mmap_module.mmap)
+    assert slabs._mapping(np.asarray(sample("uint16"))[0:2]) is None
+    assert np.array_equal(slabs.read_rows(mapped.T, 1, 3), sample("uint16").T[1:3])

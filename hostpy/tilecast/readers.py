@@ -12,7 +12,7 @@ import importlib
 import math
 import re
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +36,6 @@ class Read:
     orientation: str
     name: str
     cacheable: bool = True          # False: the files' identity does not cover all the voxels' files
-    extra: dict = field(default_factory=dict)
 
 
 # suffix -> (reader function name, library, extra); folders are told apart by their contents (_folder).
@@ -98,7 +97,8 @@ def _folder(path):
     names = [p.name for p in path.iterdir()]
     if any(n in (".zarray", ".zgroup", "zarr.json") for n in names) or path.name.lower().endswith(".zarr"):
         return "zarr"
-    files = [p for p in path.iterdir() if p.is_file() and not p.name.startswith(".")]
+    files = [p for p in path.iterdir() if p.is_file() and not p.name.startswith(".")
+             and p.suffix.lower() not in _NOT_SLICES]
     if files and all(p.name.lower().endswith(_TIFF_SUFFIXES) for p in files):
         return "tiff"
     if not files:
@@ -396,8 +396,7 @@ def _read_dicom(path, series=None, **_):
         spacing = tuple(spacing_xyz[::-1])
     else:
         data, spacing, text = orient(data, spacing_xyz, directions, "LPS", path)
-    return Read(data, spacing, f"DICOM series {uid} ({len(heads)} slices)", _version(pydicom), text, path.name,
-                extra={"series": uid})
+    return Read(data, spacing, f"DICOM series {uid} ({len(heads)} slices)", _version(pydicom), text, path.name)
 
 
 def _series_list(by_series):
