@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import shlex
-import shutil
 import time
 
 import numpy as np
@@ -15,21 +14,12 @@ import pytest
 
 pytest.importorskip("aiohttp", reason="tilecast view needs the 'view' extra (aiohttp)")
 pytest.importorskip("simplejpeg", reason="tilecast view needs the 'view' extra (simplejpeg)")
-webdriver = pytest.importorskip("selenium.webdriver", reason="the browser tests need selenium (the 'test' extra)")
+pytest.importorskip("selenium.webdriver", reason="the browser tests need selenium (the 'test' extra)")
 
-
+from tilecast.viewer.headless import displayed_frames, wait  # noqa: E402
 from test_viewer import png_pixels, viewer, volume_file  # noqa: E402,F401 (the server's fixtures)
 
 SIZE = 128
-
-
-def _binaries():
-    browser = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
-    driver = shutil.which("chromedriver")
-    if not browser or not driver:
-        pytest.skip("the browser tests need Debian's chromium and chromium-driver (apt-get install chromium "
-                    "chromium-driver; .ci/run does it where apt-get can): not installed here")
-    return browser, driver
 
 
 @pytest.fixture(scope="module")
@@ -39,36 +29,17 @@ def downloads(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser(downloads):
-    binary, driver_path = _binaries()
-    from selenium.webdriver.chrome.options import Options
-    from selenium.webdriver.chrome.service import Service
-    opts = Options()
-    opts.binary_location = binary
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1300,900"):
-        opts.add_argument(arg)
-    opts.add_experimental_option("prefs", {"download.default_directory": str(downloads),
-                                           "download.prompt_for_download": False})
-    d = webdriver.Chrome(options=opts, service=Service(driver_path))
-    try:
-        d.execute_cdp_cmd("Page.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads)})
-    except Exception:   # older drivers: the preference above is enough
-        pass
+    from tilecast.viewer.headless import chrome, find_chromium
+    if find_chromium() is None:
+        pytest.skip("the browser tests need Debian's chromium and chromium-driver (apt-get install chromium "
+                    "chromium-driver; .ci/run does it where apt-get can): not installed here")
+    d = chrome(downloads=downloads)
     yield d
     d.quit()
 
 
-def wait(predicate, timeout=60, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def frames(d):
-    return d.execute_script("return window.tilecast ? window.tilecast.latencies.map(l => [l.id, l.coarse]) : []")
+    return [(f["id"], f["coarse"]) for f in displayed_frames(d)]
 
 
 def full_frame_after(d, last_id, what="a full frame"):

@@ -25,7 +25,7 @@ log = logging.getLogger("tilecast.viewer")
 
 KIND_ORDER = ("preset", "tf", "render", "png")   # within one client: a TF before the frame that needs it
 COARSE_SECONDS = 0.035       # render budget of a coarse frame (the 50 ms target less transport and decode)
-MAX_COARSE_FACTOR = 8.0
+MAX_COARSE_FACTOR = 4.0        # a quarter of the side at most: below that, fixed per-frame costs dominate
 JPEG_QUALITY = {False: 90, True: 75}
 RENDERERS_KEPT = 2           # option sets whose Renderer stays (two clients with different options)
 
@@ -33,6 +33,15 @@ RENDERERS_KEPT = 2           # option sets whose Renderer stays (two clients wit
 def jpeg_bytes(pixels, quality):
     import simplejpeg
     return simplejpeg.encode_jpeg(np.ascontiguousarray(pixels), quality=quality, colorspace="RGB")
+
+
+def preview_pixels(frame):
+    """uint8 RGB over black for the JPEG preview, in float32 (about 3x faster than Frame.to_uint8's
+    float64 path; the two differ by at most one level where rounding ties, below JPEG's own loss)."""
+    c = np.multiply(frame.rgba[..., :3], np.float32(255.0))
+    c += np.float32(0.5)
+    np.clip(c, 0, 255, out=c)
+    return c.astype(np.uint8)
 
 
 def png_of(frame):
@@ -194,7 +203,7 @@ class Engine:
         return Camera(camera.eye, camera.target, camera.up, camera.fov, w, h)
 
     def _adapt(self, seconds):
-        # Pixels cost about linearly: scale the side by sqrt(time / budget), damped, within [2, 8].
+        # Pixels cost about linearly: scale the side by sqrt(time / budget), damped, within [2, MAX_COARSE_FACTOR].
         f = self.coarse_factor * math.sqrt(max(seconds, 1e-4) / COARSE_SECONDS) ** 0.5
         self.coarse_factor = min(max(f, 2.0), MAX_COARSE_FACTOR)
 

@@ -19,7 +19,7 @@ import time
 
 from ..errors import TilecastError
 from . import state
-from .engine import JPEG_QUALITY, frame_stats, jpeg_bytes, overlay_image, png_of
+from .engine import JPEG_QUALITY, frame_stats, jpeg_bytes, overlay_image, png_of, preview_pixels
 
 log = logging.getLogger("tilecast.viewer")
 MAX_MESSAGE = 8 << 20            # bytes of one client message (a 256 x 64 table TF is about 1 MB)
@@ -159,7 +159,7 @@ class Session:
             return
         t = time.perf_counter()
         h, w = frame.rgba.shape[:2]
-        jpeg = jpeg_bytes(frame.to_uint8(), JPEG_QUALITY[coarse])
+        jpeg = jpeg_bytes(preview_pixels(frame), JPEG_QUALITY[coarse])
         header = {"kind": "frame", "id": mid, "coarse": coarse, "width": w, "height": h,
                   "stats": dict(frame_stats(frame.stats), render_ms=seconds * 1e3,
                                 encode_ms=(time.perf_counter() - t) * 1e3),

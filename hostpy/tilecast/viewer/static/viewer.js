@@ -180,7 +180,7 @@ export function mount(root, transport, opts = {}) {
     for (const id of S.sent.keys()) if (id <= h.id) S.sent.delete(id);
     const latency = t0 === undefined ? null : now - t0;
     S.latencies.push({ id: h.id, coarse: h.coarse, width: h.width, height: h.height, ms: latency,
-                       render_ms: h.stats.render_ms, phase1_ms: h.stats.phase1_ms, phase2_ms: h.stats.phase2_ms });
+                       render_ms: h.stats.render_ms, encode_ms: h.stats.encode_ms, phase1_ms: h.stats.phase1_ms, phase2_ms: h.stats.phase2_ms });
     if (S.latencies.length > 10000) S.latencies.splice(0, 5000);
     S.frames.push(now);
     while (S.frames.length && S.frames[0] < now - 1000) S.frames.shift();
