@@ -14,7 +14,7 @@ import pytest
 
 import tilecast as tc
 from tilecast.cli import main as cli_main
-from tilecast.readers import OrientationWarning
+from tilecast.io import OrientationWarning
 
 SPACING = (2.0, 0.75, 0.5)             # (sz, sy, sx): exact in binary, TIFF rationals and DICOM strings
 SHAPE = (10, 13, 17)                    # (nz, ny, nx): all different
@@ -189,6 +189,26 @@ def test_dicom_choose_series(tmp_path, reference):
     assert np.array_equal(np.asarray(vol.data), phantom()[:, :, ::-1])
 
 
+def test_dicom_coronal_series_becomes_lps(tmp_path):
+    """Rows along +x (L), columns along -z (I), so the normal is +y (P): reoriented to LPS+ the
+    array is the stored one with y flipped (I to S) and exchanged with z (closed form)."""
+    stored = phantom()
+    sz, sy, sx = SPACING
+    positions = [[0.0, 10.0 + z * sz, 50.0] for z in range(SHAPE[0])]
+    vol = tc.load(write_dicom(tmp_path / "cor", stored, iop=(1, 0, 0, 0, 0, -1), positions=positions))
+    assert np.array_equal(np.asarray(vol.data), np.flip(stored, 1).transpose(1, 0, 2))
+    assert vol.spacing == (sy, sz, sx) and vol.format["orientation"] == "LPS+ (file axes LIP, reoriented)"
+
+
+def test_dicom_oblique_series_warns_and_stays_in_voxel_space(tmp_path):
+    c, s = np.cos(np.radians(20)), np.sin(np.radians(20))
+    normal = np.cross([c, s, 0], [-s, c, 0])
+    positions = [list(z * SPACING[0] * normal) for z in range(SHAPE[0])]
+    with pytest.warns(OrientationWarning, match="oblique to LPS"):
+        vol = tc.load(write_dicom(tmp_path / "ob", phantom(), iop=(c, s, 0, -s, c, 0), positions=positions))
+    assert np.array_equal(np.asarray(vol.data), phantom()) and vol.spacing == SPACING
+
+
 def test_tiff_multipage_ome(tmp_path, reference):
     tifffile = pytest.importorskip("tifffile")
     sz, sy, sx = SPACING
@@ -286,6 +306,17 @@ def test_nrrd_written_by_pynrrd_read_by_tilecast(tmp_path, reference):
         nrrd.write(str(path), phantom(), {"encoding": encoding, "space dimension": 3,
                                           "space directions": np.diag([sx, sy, sz])}, index_order="C")
         check_same(tc.load(path), reference)
+
+
+def test_nrrd_oblique_space_directions_warn(tmp_path):
+    nrrd = pytest.importorskip("nrrd")
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    directions = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]]) * np.array(SPACING[::-1])[:, None]
+    nrrd.write(str(tmp_path / "ob.nrrd"), phantom(), {"space dimension": 3, "space directions": directions},
+               index_order="C")
+    with pytest.warns(OrientationWarning, match="oblique"):
+        vol = tc.load(tmp_path / "ob.nrrd")
+    assert np.array_equal(np.asarray(vol.data), phantom()) and np.allclose(vol.spacing, SPACING)
 
 
 def test_vti(tmp_path, reference):

@@ -157,7 +157,8 @@ def test_nhdr_detached_round_trip(tmp_path, dtype, encoding):
     (tmp_path / "d" / "v.dat").write_bytes(nrrd_payload(arr, encoding, "big"))
     extra = ["space directions: (0,0,2) (0,3,4) (1,0,0)", "data file: ./d/v.dat"]
     (tmp_path / "v.nhdr").write_text(nrrd_header(arr, encoding, "big", extra))
-    vol = load(tmp_path / "v.nhdr")
+    with pytest.warns(tio.OrientationWarning, match="oblique"):     # (0,3,4) lies along no axis
+        vol = load(tmp_path / "v.nhdr")
     assert np.array_equal(vol.data, arr)
     assert vol.spacing == (1.0, 5.0, 2.0)  # norms of the x, y, z direction vectors, reversed
 

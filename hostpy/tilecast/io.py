@@ -17,6 +17,7 @@ import os
 import re
 import stat
 import threading
+import warnings
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,6 +44,10 @@ _NRRD_TYPES = {
     **dict.fromkeys(("short", "short int", "signed short", "signed short int", "int16", "int16_t"), "int16"),
     "float": "float32",
 }
+
+
+class OrientationWarning(UserWarning):
+    """The file's axes are oblique to its world axes: the volume is rendered in voxel space."""
 
 
 # Uncompressed volumes at least this large are memory-mapped unless told otherwise: preprocessing
@@ -482,7 +487,13 @@ def _nrrd_spacing_xyz(fields, path):
             norms = []
         if len(norms) != 3:
             raise VolumeFileError(f"{path}: NRRD field 'space directions' must be 3 vectors, got {value!r}")
-        return check_spacing(norms, path, "NRRD field 'space directions' (vector lengths)", VolumeFileError)
+        spacing = check_spacing(norms, path, "NRRD field 'space directions' (vector lengths)", VolumeFileError)
+        # NRRD volumes stay as stored (axis-aligned directions are not reoriented), but an oblique
+        # one is said to be rendered in voxel space (docs/formats.md).
+        if any(max(abs(float(c)) for c in v.split(",")) < (1 - 1e-6) * n for v, n in zip(vectors, norms)):
+            warnings.warn(f"{path}: NRRD 'space directions' are oblique to the world axes; rendering in voxel "
+                          "space", OrientationWarning, stacklevel=2)
+        return spacing
     if "spacings" in fields:
         # NaN means "no spacing on this axis" in NRRD; treat it as unit spacing.
         values = [1.0 if math.isnan(s) else s for s in _nrrd_numbers(fields, "spacings", "spacings", path, float)]

@@ -18,13 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import VolumeFileError
-from .io import MMAP_THRESHOLD, SUPPORTED_SUFFIXES as OWN_SUFFIXES, check_file
+from .io import MMAP_THRESHOLD, SUPPORTED_SUFFIXES as OWN_SUFFIXES, OrientationWarning, check_file
 from .slabs import SlabView, cast, rows_per_slab
 from .volume import SUPPORTED_DTYPES, check_spacing
-
-
-class OrientationWarning(UserWarning):
-    """The file's axes are oblique to its world axes: the volume is rendered in voxel space."""
 
 
 @dataclass
@@ -396,7 +392,7 @@ def _read_dicom(path, series=None, **_):
         spacing = tuple(spacing_xyz[::-1])
     else:
         data, spacing, text = orient(data, spacing_xyz, directions, "LPS", path)
-    return Read(data, spacing, f"DICOM series {uid} ({len(heads)} slices)", _version(pydicom), text, path.name)
+    return Read(data, spacing, f"DICOM series {uid}, {len(heads)} slices", _version(pydicom), text, path.name)
 
 
 def _series_list(by_series):
@@ -425,7 +421,7 @@ def _read_tiff(path, **_):
         raise VolumeFileError(f"{path}: TIFF image data has shape {data.shape}; expected pages of one channel "
                               "(z, y, x)")
     name = path.name[: -len(suffix_of(path))]
-    return Read(fit_dtype(data, path), tuple(spacing_xyz[::-1]), "TIFF stack (multi-page)", _version(tifffile),
+    return Read(fit_dtype(data, path), tuple(spacing_xyz[::-1]), "TIFF stack, multi-page", _version(tifffile),
                 "image stack: x = columns, y = rows (top first), z = pages in file order", name)
 
 
@@ -483,7 +479,7 @@ def _read_tiff_folder(path, tifffile):
             data[z] = tifffile.imread(str(p))
         except Exception as e:
             raise VolumeFileError(f"{p}: not a readable TIFF file ({type(e).__name__}: {e})") from None
-    return Read(fit_dtype(data, path), tuple(spacing_xyz[::-1]), f"TIFF slices ({len(files)} files)",
+    return Read(fit_dtype(data, path), tuple(spacing_xyz[::-1]), f"TIFF slices, {len(files)} files",
                 _version(tifffile), "image stack: x = columns, y = rows (top first), z = files in natural name order",
                 path.name)
 
