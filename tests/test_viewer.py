@@ -374,13 +374,22 @@ def test_png_endpoint(viewer, reference_renderer):
 
 # ----------------------------------------------------------------------------- the command line
 
-def test_command_line_renders_the_same_pixels(viewer, volume_file, tmp_path):
-    """A panned, zoomed view with options: the command line in the frame's header, run with the TF
-    saved, writes the PNG the viewer sends, pixel for pixel; and the camera is the one written out
-    here from the paper's convention (eye around the box centre, moved with the target)."""
+COMMAND_CASES = {
+    "panned": (cam(56, zenith=33.25, azimuth=281.5, distance=71.123456789, target=[21.5, 17.25, 20.0], fov=27.5),
+               {"k": 12, "step": 0.75, "ert": 0.95, "jitter": 7}),
+    "mip close": (cam(48, zenith=75, azimuth=12, distance="close"), {"blend": "mip"}),
+    "preintegrated": (cam(40, zenith=15, azimuth=102), {"preintegrated": True, "step": 1.5}),
+    "shaded": (cam(40, zenith=45, azimuth=12), {"shading": True, "k": 0}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(COMMAND_CASES))
+def test_command_line_renders_the_same_pixels(viewer, volume_file, tmp_path, case):
+    """The command line in a frame's header, run with the TF saved, writes the PNG the viewer sends,
+    pixel for pixel; for the panned view, that is also the Renderer's image with the camera written
+    out here from the paper's convention (eye around the box centre, moved with the target)."""
     from tilecast.cli import main
-    camera = cam(56, zenith=33.25, azimuth=281.5, distance=71.123456789, target=[21.5, 17.25, 20.0], fov=27.5)
-    options = {"k": 12, "step": 0.75, "ert": 0.95, "jitter": 7}
+    camera, options = COMMAND_CASES[case]
 
     async def go():
         async with aiohttp.ClientSession() as s:
@@ -394,13 +403,15 @@ def test_command_line_renders_the_same_pixels(viewer, volume_file, tmp_path):
     png = msgs[-1][1]
     (tmp_path / "tilecast-tf.json").write_text(json.dumps(GAUSS_TF))
     argv = shlex.split(header["command"])
-    assert argv[:2] == ["tilecast", "render"] and "--target" in argv and "--jitter" in argv
+    assert argv[:2] == ["tilecast", "render"]
     out = tmp_path / "cli.png"
     argv[-1] = str(out)
     argv[argv.index("--tf") + 1] = str(tmp_path / "tilecast-tf.json")
     assert main(argv[1:]) == 0
     assert np.array_equal(png_pixels(out.read_bytes()), png_pixels(png))
-
+    if case != "panned":
+        return
+    assert "--target" in argv and "--jitter" in argv
     vol = tc.load(volume_file)
     centre = vol.extent_xyz / 2
     phi, theta = np.radians(33.25), np.radians(281.5)
@@ -410,3 +421,28 @@ def test_command_line_renders_the_same_pixels(viewer, volume_file, tmp_path):
     want = r.render(tc.TransferFunction.from_spec(GAUSS_TF),
                     tc.Camera(eye + (target - centre), target, (0, 0, 1), 27.5, 56, 56)).to_uint8()
     assert np.array_equal(png_pixels(png), want)
+
+
+def test_presets(viewer):
+    """Every preset is a specification `tilecast render --tf` reads; the two automatic ones hold the
+    automatic TFs' tables exactly (float32 written as its shortest decimal)."""
+    from tilecast.viewer.presets import NAMES
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            c = await connect(s, viewer.url)
+            out = {}
+            for name in NAMES:
+                await c.send({"type": "preset", "id": 1, "name": name})
+                out[name] = (await c.until(lambda h: h.get("type") == "preset"))[-1][0]["spec"]
+            return out
+    specs = run(go())
+    index = viewer.engine.index
+    for name, spec in specs.items():
+        tf = tc.TransferFunction.from_spec(json.loads(json.dumps(spec)))
+        assert tf.table[..., 3].max() > 0, name
+        if name in ("boundary", "ramp"):
+            auto = tc.auto_transfer_function(index, name)
+            assert np.array_equal(tf.table, auto.table) and tf.density_range == auto.density_range, name
+    assert {w["type"] for w in specs["triangles"]["widgets"]} == {"triangle"}
+    assert {w["type"] for w in specs["gaussians"]["widgets"]} == {"gaussian"}
