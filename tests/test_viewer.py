@@ -197,7 +197,7 @@ def test_coarse_preview_has_fewer_pixels(viewer):
             await c.send({"type": "render", "id": 1, "camera": cam(128), "coarse": True})
             return (await c.until(lambda h: h.get("kind") == "frame"))[-1]
     header, jpeg = run(go())
-    assert header["coarse"] and header["width"] <= 64 and header["height"] <= 64
+    assert header["coarse"] and header["width"] == header["height"] < 128
     assert simplejpeg.decode_jpeg(jpeg).shape[:2] == (header["height"], header["width"])
 
 

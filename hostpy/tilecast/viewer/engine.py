@@ -19,13 +19,14 @@ from ..histplot import tf_on_histogram_grid
 from ..render import Renderer
 from ..transfer import TransferFunction
 from . import presets
-from .state import MIN_SIDE, OPTION_DEFAULTS, renderer_kwargs
+from .state import OPTION_DEFAULTS, renderer_kwargs
 
 log = logging.getLogger("tilecast.viewer")
 
 KIND_ORDER = ("preset", "tf", "render", "png")   # within one client: a TF before the frame that needs it
 COARSE_SECONDS = 0.035       # render budget of a coarse frame (the 50 ms target less transport and decode)
-MAX_COARSE_FACTOR = 4.0        # a quarter of the side at most: below that, fixed per-frame costs dominate
+MAX_COARSE_FACTOR = 8.0
+COARSE_MIN_SIDE = 96         # pixels: below this, fixed per-frame costs dominate and the preview says little
 JPEG_QUALITY = {False: 90, True: 75}
 RENDERERS_KEPT = 2           # option sets whose Renderer stays (two clients with different options)
 
@@ -197,9 +198,9 @@ class Engine:
         """The camera of a coarse preview: the same view with 1/f of the pixels per side, f chosen
         from the last coarse frames so that one renders in about COARSE_SECONDS."""
         from ..camera import Camera
-        f = self.coarse_factor
-        w = max(MIN_SIDE, int(round(camera.width / f)))
-        h = max(MIN_SIDE, int(round(camera.height / f)))
+        # One factor for both sides keeps the aspect ratio (and so the view) of the full frame.
+        f = max(1.0, min(self.coarse_factor, min(camera.width, camera.height) / COARSE_MIN_SIDE))
+        w, h = max(1, int(round(camera.width / f))), max(1, int(round(camera.height / f)))
         return Camera(camera.eye, camera.target, camera.up, camera.fov, w, h)
 
     def _adapt(self, seconds):
@@ -226,7 +227,7 @@ class Engine:
 
     def info(self):
         """What a client needs to set up: the volume, the histogram's axes, defaults and limits."""
-        from .state import MAX_SIDE
+        from .state import MAX_SIDE, MIN_SIDE
         vol, idx = self.volume, self.index
         ext = [float(v) for v in vol.extent_xyz]
         radius = float(np.linalg.norm(ext)) / 2
