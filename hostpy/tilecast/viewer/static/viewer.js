@@ -147,7 +147,7 @@ export function mount(root, transport, opts = {}) {
     setStatus(`error${h.request ? " (" + h.request + ")" : ""}: ${h.message}`, true);
   }
 
-  function cameraMsg(full = true) {
+  function cameraMsg() {
     const c = S.cam;
     return { zenith: c.zenith, azimuth: c.azimuth, distance: c.distance, target: c.target, fov: c.fov,
              width: c.width, height: c.height };
@@ -293,8 +293,15 @@ export function mount(root, transport, opts = {}) {
   function askPng() { send({ type: "png", id: S.nextId++, camera: cameraMsg(), options: S.options }); }
   function copyCommand() {
     const text = command.textContent;
-    if (navigator.clipboard && window.isSecureContext) navigator.clipboard.writeText(text).catch(() => {});
-    setStatus("copied: " + text);
+    if (!text) return;
+    const fallback = () => {                                    // no clipboard API: select the text instead
+      const range = document.createRange(); range.selectNodeContents(command);
+      const sel = window.getSelection(); sel.removeAllRanges(); sel.addRange(range);
+      setStatus("the command is selected: copy it with Ctrl-C");
+    };
+    if (navigator.clipboard && window.isSecureContext) {
+      navigator.clipboard.writeText(text).then(() => setStatus("copied: " + text), fallback);
+    } else fallback();
   }
   function download(blob, name) {
     const url = URL.createObjectURL(blob);
