@@ -145,6 +145,7 @@ export function mount(root, transport, opts = {}) {
       S.spec = S.good ? JSON.parse(S.good) : null; S.selected = null; drawHist();
     }
     setStatus(`error${h.request ? " (" + h.request + ")" : ""}: ${h.message}`, true);
+    S.errorAt = S.nextId;                                      // frames asked for after this clear it
   }
 
   function cameraMsg() {
@@ -195,6 +196,7 @@ export function mount(root, transport, opts = {}) {
       `${typeof c.distance === "string" ? c.distance : c.distance.toFixed(1)} · target (${(c.target || S.info.volume.centre).map((v) => v.toFixed(1)).join(", ")})` +
       ` · eye (${c.eye.map((v) => v.toFixed(1)).join(", ")})`;
     if (!h.coarse) { command.textContent = h.command; }
+    if (status.classList.contains("tc-error") && h.id >= (S.errorAt ?? Infinity)) setStatus("");
   }
 
   // ------------------------------------------------------------------ camera interaction
@@ -264,7 +266,8 @@ export function mount(root, transport, opts = {}) {
   sizeSel.addEventListener("change", () => { S.cam.width = S.cam.height = parseInt(sizeSel.value, 10); renderFull(); });
 
   // ------------------------------------------------------------------ transfer function
-  const kindOf = (spec) => !spec ? "" : spec.widgets ? "widgets" : spec.points ? "points" : spec.table ? "table" : "other";
+  const kindOf = (spec) => !spec ? "" : Array.isArray(spec.widgets) ? "widgets" : Array.isArray(spec.points) ? "points"
+    : spec.table ? "table" : "other";
   function adoptSpec(spec) {
     S.spec = spec; S.selected = null;
     sendTf();
@@ -336,7 +339,12 @@ export function mount(root, transport, opts = {}) {
   const A = (y) => clamp((hcanvas.height - y) / hcanvas.height, 0, 1);
 
   function shape(w) {
-    // Outline polygon / ellipse and handles of a widget in canvas pixels.
+    // Outline polygon / ellipse and handles of a widget in canvas pixels; null for one that cannot be
+    // drawn (a loaded TF the server has yet to accept or refuse).
+    try { const s = shapeOf(w); return [...(s.poly || []), ...s.handles, s.ellipse || []].flat().every(Number.isFinite) ? s : null; }
+    catch (err) { return null; }
+  }
+  function shapeOf(w) {
     const { g: gr } = axes();
     if (w.type === "box") {
       const g = w.gradient || gr;
@@ -366,6 +374,7 @@ export function mount(root, transport, opts = {}) {
     if (kind === "widgets") {
       S.spec.widgets.forEach((w, i) => {
         const s = shape(w);
+        if (!s) return;
         ctx.strokeStyle = i === S.selected ? "#ffe000" : "#00e5ff";
         ctx.beginPath();
         if (s.poly) { s.poly.forEach(([x, y], j) => j ? ctx.lineTo(x, y) : ctx.moveTo(x, y)); ctx.closePath(); }
@@ -375,9 +384,13 @@ export function mount(root, transport, opts = {}) {
         if (i === S.selected) for (const [x, y] of s.handles) { ctx.fillStyle = "#ffe000"; ctx.fillRect(x - 3, y - 3, 6, 6); }
       });
     } else if (kind === "points") {
-      const pts = S.spec.points;
+      const pts = S.spec.points.filter((p) => Array.isArray(p) && p.length === 5 && p.every(Number.isFinite));
       ctx.strokeStyle = "#00e5ff"; ctx.beginPath();
-      pts.forEach((p, j) => j ? ctx.lineTo(X(p[0]), YA(p[4])) : ctx.moveTo(X(p[0]), YA(p[4])));
+      if (pts.length) {                                        // clamped beyond the end points, as the TF is
+        ctx.moveTo(0, YA(pts[0][4]));
+        for (const p of pts) ctx.lineTo(X(p[0]), YA(p[4]));
+        ctx.lineTo(hcanvas.width, YA(pts[pts.length - 1][4]));
+      }
       ctx.stroke();
       pts.forEach((p, j) => {
         ctx.fillStyle = hex(p.slice(1, 4)); ctx.strokeStyle = j === S.selected ? "#ffe000" : "#fff";
@@ -409,13 +422,14 @@ export function mount(root, transport, opts = {}) {
     }
     if (kind !== "widgets") return null;
     const ws = S.spec.widgets;
-    if (S.selected !== null && ws[S.selected]) {
+    if (S.selected !== null && ws[S.selected] && shape(ws[S.selected])) {
       const hs = shape(ws[S.selected]).handles;
       const h = hs.findIndex(([hx, hy]) => Math.hypot(hx - x, hy - y) <= HANDLE);
       if (h >= 0) return { index: S.selected, part: "handle", handle: h };
     }
     for (let i = ws.length - 1; i >= 0; i--) {
       const s = shape(ws[i]);
+      if (!s) continue;
       if (s.poly ? pointInPoly(x, y, s.poly) : ((x - s.ellipse[0]) / s.ellipse[2]) ** 2 + ((y - s.ellipse[1]) / s.ellipse[3]) ** 2 <= 4) return { index: i, part: "body" };
     }
     return null;
