@@ -159,3 +159,24 @@ def test_saved_tf_and_png_equal_tilecast_render(browser, viewer, downloads, tmp_
     rendered = png_pixels(out.read_bytes())
     assert rendered.shape == (SIZE, SIZE, 3) and rendered.any()
     assert np.array_equal(png_pixels(png_path.read_bytes()), rendered)
+
+
+def test_load_tf_file_and_a_refused_one(browser, viewer, tmp_path):
+    """`load TF` reads a --tf JSON file into the page (the frame changes); a file the server refuses
+    leaves an error naming the field and the TF it had."""
+    from selenium.webdriver.common.by import By
+    from test_viewer import BOX_TF
+    d = open_page(browser, viewer)
+    image_before = canvas_pixels(d)
+    good, bad = tmp_path / "box.json", tmp_path / "bad.json"
+    good.write_text(json.dumps(BOX_TF))
+    bad.write_text(json.dumps({**BOX_TF, "widgets": [{"type": "box", "density": [10, 5], "opacity": 0.5}]}))
+    before = last_id(d)
+    d.find_element(By.CSS_SELECTOR, "[data-role=tf-file]").send_keys(str(good))
+    full_frame_after(d, before, "the frame of the loaded TF")
+    assert json.loads(d.execute_script("return window.tilecast.tfJSON()")) == BOX_TF
+    wait(lambda: not np.array_equal(canvas_pixels(d), image_before), what="the loaded TF's image")
+    d.find_element(By.CSS_SELECTOR, "[data-role=tf-file]").send_keys(str(bad))
+    status = d.find_element(By.CSS_SELECTOR, "[data-role=status]")
+    wait(lambda: "widgets[0].density" in status.text, what="the error naming the field")
+    wait(lambda: json.loads(d.execute_script("return window.tilecast.tfJSON()")) == BOX_TF, what="the TF restored")
