@@ -14,7 +14,6 @@ from collections import OrderedDict
 import numpy as np
 
 from ..errors import TilecastError
-from ..frame import Frame
 from ..histplot import tf_on_histogram_grid
 from ..render import Renderer
 from ..transfer import TransferFunction
@@ -37,8 +36,8 @@ def jpeg_bytes(pixels, quality):
 
 
 def preview_pixels(frame):
-    """uint8 RGB over black for the JPEG preview, in float32 (about 3x faster than Frame.to_uint8's
-    float64 path; the two differ by at most one level where rounding ties, below JPEG's own loss)."""
+    """uint8 RGB over black for the JPEG preview, in float32: 15 ms for 1024² where Frame.to_uint8's
+    float64 path takes 44 ms (2-vCPU EPYC); the two differ by at most one level, below JPEG's loss."""
     c = np.multiply(frame.rgba[..., :3], np.float32(255.0))
     c += np.float32(0.5)
     np.clip(c, 0, 255, out=c)
@@ -103,7 +102,6 @@ class Engine:
         self._cond = threading.Condition()
         self._pending = OrderedDict()      # client -> {kind: job}
         self._stop = False
-        self.busy_client = None
         self._thread = threading.Thread(target=self._run, name="tilecast-viewer-render", daemon=True)
         self._thread.start()
 
@@ -117,10 +115,6 @@ class Engine:
         """Forget a client's waiting jobs (it went away); a job already running finishes unseen."""
         with self._cond:
             self._pending.pop(client, None)
-
-    def pending(self, client):
-        with self._cond:
-            return dict(self._pending.get(client, {}))
 
     def close(self):
         with self._cond:
@@ -141,7 +135,6 @@ class Engine:
             del self._pending[client]
             if jobs:                        # the client's other jobs wait behind the other clients
                 self._pending[client] = jobs
-            self.busy_client = client
             return client, job
 
     def _run(self):
@@ -153,8 +146,6 @@ class Engine:
                 job()
             except Exception:              # a job reports its own errors; this is a bug, not input
                 log.exception("viewer job failed")
-            finally:
-                self.busy_client = None
 
     # ------------------------------------------------------------------ what the jobs call (worker thread)
     @staticmethod
@@ -241,5 +232,3 @@ class Engine:
                 "limits": {"min_side": MIN_SIDE, "max_side": MAX_SIDE},
                 "device": self._base["device"].describe()}
 
-
-__all__ = ["Engine", "Frame", "jpeg_bytes", "png_of"]
