@@ -59,6 +59,24 @@ LANE_HELPER int integrate_step(Ray* r, Acc* acc, LaneCells c, laneI last, uint i
     // next). Lanes in range that miss the leaf mask are traversal steps, up to the lane where the
     // ray turns opaque; lanes after it are not counted, as in the one-sample loop. Walking the set
     // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
+    if (!SHADING && live == ALL_LANES) {
+        // Every lane composites: straight-line, without a branch per lane, and one termination test
+        // at the end. Opacity never decreases, so if the last lane leaves it below ert no earlier one
+        // reached it; if the last one did, the loop below redoes the step lane by lane from the state
+        // saved here. (Fields, not a struct copy: that becomes an intrinsic Oclgrind lacks.)
+        const float cr = acc->cr, cg = acc->cg, cb = acc->cb, ca = acc->ca;
+        const uint comp = acc->comp;
+#pragma unroll
+        for (int n = 0; n < LANES; ++n)
+            blend_entry(acc, table + entry.a[n]);
+        if (acc->ca < ert)
+            return 0;
+        acc->cr = cr;
+        acc->cg = cg;
+        acc->cb = cb;
+        acc->ca = ca;
+        acc->comp = comp;
+    }
     uint todo = live, counted = in_range;
     while (todo) {
         const int n = LANE_FIRST(todo);
