@@ -245,6 +245,13 @@ HOSTILE = [
     ({"type": "render", "id": 1, "camera": cam(), "options": {"jitter": -5}}, "options.jitter"),
     ({"type": "render", "id": 1, "camera": cam(), "options": {"lanes": 8}}, "unknown field 'lanes'"),
     ({"type": "render", "id": 1, "camera": cam(), "extra": 1}, "unknown field 'extra'"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"crop": [5, 1, 0, 9, 0, 9]}}, "inverted box"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"crop": [0, 1]}}, "region.crop must be 6 numbers"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"crop": [0, 1, 0, 1, 0, True]}}, "region.crop[5]"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"clip": [[1, 2, 3, 0, 0, 0]]}}, "normal"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"clip": [[1, 2, 3, 0, 0, 1]] * 7}}, "at most 6 planes"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"clip": "all"}}, "region.clip must be a list"),
+    ({"type": "render", "id": 1, "camera": cam(), "region": {"box": 1}}, "unknown field 'box'"),
     ({"type": "tf", "id": 1, "spec": "box"}, "tf must be a JSON object"),
     ({"type": "tf", "id": 1, "spec": {**BOX_TF, "widgets": [{**BOX_TF["widgets"][0], "opacity": 2}]}},
      "widgets[0].opacity"),
@@ -349,6 +356,13 @@ def test_two_clients_at_once(viewer, reference_renderer):
         assert np.array_equal(png_pixels(msgs[-1][1]), want)
 
 
+async def _png_of(viewer, body):
+    async with aiohttp.ClientSession() as s:
+        async with s.post(viewer.url.split("?")[0] + f"png?token={viewer.token}", json=body) as r:
+            assert r.status == 200, await r.text()
+            return await r.read()
+
+
 def test_png_endpoint(viewer, reference_renderer):
     base = viewer.url.split("?")[0]
     body = {"camera": cam(40, zenith=50.0), "options": {"ert": 0.9}, "tf": BOX_TF}
@@ -380,6 +394,8 @@ COMMAND_CASES = {
     "mip close": (cam(48, zenith=75, azimuth=12, distance="close"), {"blend": "mip"}),
     "preintegrated": (cam(40, zenith=15, azimuth=102), {"preintegrated": True, "step": 1.5}),
     "shaded": (cam(40, zenith=45, azimuth=12), {"shading": True, "k": 0}),
+    "cut open": (cam(48, zenith=60, azimuth=30), {},
+                 {"crop": [2.5, 30.25, 0, 39, 4, 35.5], "clip": [[19.5, 19.5, 21.75, 0, 0, -1], [10, 10, 10, 1, 1, 0]]}),
 }
 
 
@@ -389,16 +405,18 @@ def test_command_line_renders_the_same_pixels(viewer, volume_file, tmp_path, cas
     pixel for pixel; for the panned view, that is also the Renderer's image with the camera written
     out here from the paper's convention (eye around the box centre, moved with the target)."""
     from tilecast.cli import main
-    camera, options = COMMAND_CASES[case]
+    camera, options, *region = COMMAND_CASES[case]
+    view = {"camera": camera, "options": options, **({"region": region[0]} if region else {})}
 
     async def go():
         async with aiohttp.ClientSession() as s:
             c = await connect(s, viewer.url)
             await c.send({"type": "tf", "id": 1, "spec": GAUSS_TF})
-            await c.send({"type": "render", "id": 2, "camera": camera, "options": options})
-            await c.send({"type": "png", "id": 3, "camera": camera, "options": options})
-            return await c.until(lambda h: h.get("kind") == "png")
+            await c.send({"type": "render", "id": 2, **view})
+            await c.send({"type": "png", "id": 3, **view})
+            return await c.until(lambda h: h.get("kind") in ("png", "error"))
     msgs = run(go())
+    assert msgs[-1][0].get("kind") == "png", msgs[-1][0]
     header = next(h for h, _ in msgs if h.get("kind") == "frame")
     png = msgs[-1][1]
     (tmp_path / "tilecast-tf.json").write_text(json.dumps(GAUSS_TF))
@@ -409,6 +427,10 @@ def test_command_line_renders_the_same_pixels(viewer, volume_file, tmp_path, cas
     argv[argv.index("--tf") + 1] = str(tmp_path / "tilecast-tf.json")
     assert main(argv[1:]) == 0
     assert np.array_equal(png_pixels(out.read_bytes()), png_pixels(png))
+    if region:
+        assert "--crop" in argv and argv.count("--clip") == 2
+        full = png_pixels(run(_png_of(viewer, {"camera": camera, "options": options, "tf": GAUSS_TF})))
+        assert not np.array_equal(full, png_pixels(png)), "the cut changes nothing"
     if case != "panned":
         return
     assert "--target" in argv and "--jitter" in argv

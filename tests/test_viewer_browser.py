@@ -180,3 +180,19 @@ def test_load_tf_file_and_a_refused_one(browser, viewer, tmp_path):
     status = d.find_element(By.CSS_SELECTOR, "[data-role=status]")
     wait(lambda: "widgets[0].density" in status.text, what="the error naming the field")
     wait(lambda: json.loads(d.execute_script("return window.tilecast.tfJSON()")) == BOX_TF, what="the TF restored")
+
+
+def test_clip_plane_control(browser, viewer):
+    """The clip-plane checkbox cuts the volume open: the frame changes and the command line gets
+    the plane (its pixels against `tilecast render`: test_viewer.py's "cut open" case)."""
+    from selenium.webdriver.common.by import By
+    d = open_page(browser, viewer)
+    image_before = canvas_pixels(d)
+    before = last_id(d)
+    d.find_element(By.CSS_SELECTOR, "[data-role=plane]").click()
+    full_frame_after(d, before, "the clipped frame")
+    wait(lambda: "--clip" in d.find_element(By.CSS_SELECTOR, "[data-role=command]").text, what="--clip")
+    command = d.find_element(By.CSS_SELECTOR, "[data-role=command]").text
+    centre = viewer.engine.volume.extent_xyz / 2
+    assert f"--clip {centre[0]:g},{centre[1]:g},{centre[2]:g},1,0,0" in command, command
+    assert not np.array_equal(canvas_pixels(d), image_before)

@@ -199,12 +199,13 @@ class Engine:
         f = self.coarse_factor * math.sqrt(max(seconds, 1e-4) / COARSE_SECONDS) ** 0.5
         self.coarse_factor = min(max(f, 2.0), MAX_COARSE_FACTOR)
 
-    def render(self, tf, camera, options, coarse=False):
-        """(Frame, seconds) of one view; a coarse one at fewer pixels (coarse_camera)."""
+    def render(self, tf, camera, options, coarse=False, region=None):
+        """(Frame, seconds) of one view (region: a clip.Region or None); a coarse one at fewer pixels
+        (coarse_camera)."""
         r = self.renderer(options)
         cam = self.coarse_camera(camera) if coarse else camera
         t = time.perf_counter()
-        frame = r.render(tf, cam)
+        frame = r.render(tf, cam, crop=region)
         seconds = time.perf_counter() - t
         if coarse:
             self._adapt(seconds)

@@ -2,10 +2,10 @@
 
 Client -> server: JSON objects with a `type`:
   hello                                   -> text {type: "hello", ...Engine.info()} + binary "histogram"
-  render {id, camera, options, coarse}    -> binary "frame" (JPEG), superseding any render still waiting
+  render {id, camera, options, region, coarse} -> binary "frame" (JPEG), superseding any render waiting
   tf {id, spec}                           -> binary "overlay" (the TF over the histogram, RGBA)
   preset {id, name}                       -> text {type: "preset", name, spec}
-  png {id, camera, options}               -> binary "png" (the full frame as `tilecast render` writes it)
+  png {id, camera, options, region}       -> binary "png" (the full frame as `tilecast render` writes it)
 Server -> client, also: text {type: "error", id, request, message} for anything refused; the session
 goes on. A binary message is a 4-byte big-endian header length, the header (JSON, with `kind`, `id`)
 and the payload. Fields are checked in viewer.state before any work is queued."""
@@ -107,27 +107,27 @@ class Session:
         self.send({"kind": "histogram", "id": msg.get("id"), "width": h.shape[1], "height": h.shape[0]}, h.tobytes())
 
     def _view(self, msg):
-        allowed = {"type", "id", "camera", "options", "coarse"}
+        allowed = {"type", "id", "camera", "options", "region", "coarse"}
         extra = sorted(set(msg) - allowed)
         if extra:
             raise TilecastError(f"{msg['type']}: unknown field {extra[0][:80]!r}")
         cam, cfields = state.parse_camera(msg.get("camera", {}), self.engine.volume)
         options = state.parse_options(msg.get("options", {}))
+        region = state.parse_region(msg.get("region"))
         coarse = msg.get("coarse", False)
         if not isinstance(coarse, bool):
             raise TilecastError(f"coarse must be true or false, got {coarse!r}")
-        return cam, cfields, options, coarse
+        return {"camera": cam, "fields": cfields, "options": options, "region": region, "coarse": coarse}
 
     def _on_render(self, msg):
-        cam, cfields, options, coarse = self._view(msg)
+        view = self._view(msg)
         mid = msg.get("id")
-        self.engine.submit(self.key, "render", lambda: self._guard("render", mid, self._render,
-                                                                   mid, cam, cfields, options, coarse))
+        self.engine.submit(self.key, "render", lambda: self._guard("render", mid, self._render, mid, view))
 
     def _on_png(self, msg):
-        cam, cfields, options, _ = self._view(msg)
+        view = self._view(msg)
         mid = msg.get("id")
-        self.engine.submit(self.key, "png", lambda: self._guard("png", mid, self._png, mid, cam, options))
+        self.engine.submit(self.key, "png", lambda: self._guard("png", mid, self._png, mid, view))
 
     def _on_tf(self, msg):
         spec = state.check_spec(msg.get("spec"))
@@ -153,8 +153,10 @@ class Session:
     def _current_tf(self, options):
         return self.tf if self.tf is not None else self.engine.default_tf(options)
 
-    def _render(self, mid, cam, cfields, options, coarse):
-        frame, seconds = self.engine.render(self._current_tf(options), cam, options, coarse)
+    def _render(self, mid, view):
+        cam, options, coarse = view["camera"], view["options"], view["coarse"]
+        region, rfields = view["region"]
+        frame, seconds = self.engine.render(self._current_tf(options), cam, options, coarse, region)
         if self.closed:
             return
         t = time.perf_counter()
@@ -163,13 +165,15 @@ class Session:
         header = {"kind": "frame", "id": mid, "coarse": coarse, "width": w, "height": h,
                   "stats": dict(frame_stats(frame.stats), render_ms=seconds * 1e3,
                                 encode_ms=(time.perf_counter() - t) * 1e3),
-                  "camera": dict(cfields, eye=cam.eye.tolist(), up=cam.true_up.tolist()), "options": options,
-                  "command": state.command_line(self.engine.volume_arg, cfields, options,
+                  "camera": dict(view["fields"], eye=cam.eye.tolist(), up=cam.true_up.tolist()), "options": options,
+                  "region": rfields,
+                  "command": state.command_line(self.engine.volume_arg, view["fields"], options, rfields,
                                                 extra=self.engine.cli_extra)}
         self.send(header, jpeg)
 
-    def _png(self, mid, cam, options):
-        frame, _ = self.engine.render(self._current_tf(options), cam, options)
+    def _png(self, mid, view):
+        cam, options = view["camera"], view["options"]
+        frame, _ = self.engine.render(self._current_tf(options), cam, options, region=view["region"][0])
         self.send({"kind": "png", "id": mid, "width": cam.width, "height": cam.height}, png_of(frame))
 
     def _tf(self, mid, spec):

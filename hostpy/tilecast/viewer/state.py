@@ -113,6 +113,25 @@ def parse_options(obj):
     return o
 
 
+def parse_region(obj):
+    """{crop: [x0, x1, y0, y1, z0, z1] or null, clip: [[px, py, pz, nx, ny, nz], ...]} -> (clip.Region,
+    the checked fields); the box and plane rules are the Region's (it raises RenderOptionError)."""
+    from ..clip import Region
+    obj = _fields("region", {} if obj is None else obj, ("crop", "clip"), RenderOptionError)
+
+    def numbers(where, v, n):
+        if not isinstance(v, list) or len(v) != n:
+            raise RenderOptionError(f"{where} must be {n} numbers, got {str(v)[:80]}")
+        return [_finite(f"{where}[{i}]", x, RenderOptionError) for i, x in enumerate(v)]
+
+    crop = None if obj.get("crop") is None else numbers("region.crop", obj["crop"], 6)
+    planes = obj.get("clip") or []
+    if not isinstance(planes, list):
+        raise RenderOptionError(f"region.clip must be a list of planes [px, py, pz, nx, ny, nz], got {str(planes)[:80]}")
+    clip = [numbers(f"region.clip[{j}]", p, 6) for j, p in enumerate(planes[:7])]
+    return Region(crop, [(c[:3], c[3:]) for c in clip]), {"crop": crop, "clip": clip}
+
+
 def renderer_kwargs(options):
     """Renderer keyword arguments of checked options (shading on means the default parameters)."""
     o = dict(options)
@@ -138,10 +157,10 @@ def _num(v):
     return str(int(v)) if v.is_integer() and abs(v) < 1e15 else repr(v)
 
 
-def command_line(volume_arg, camera, options, tf_file="tilecast-tf.json", output="view.png", extra=()):
+def command_line(volume_arg, camera, options, region=None, tf_file="tilecast-tf.json", output="view.png", extra=()):
     """The `tilecast render` command that renders this view (camera fields as parse_camera returns
-    them, options as parse_options): the same Camera, Renderer options and image, pixel for pixel,
-    once the TF is saved as `tf_file`."""
+    them, options as parse_options, region as parse_region): the same Camera, Renderer options,
+    region and image, pixel for pixel, once the TF is saved as `tf_file`."""
     c, o = camera, options
     args = ["tilecast", "render", str(volume_arg), *extra, "--tf", tf_file,
             "--view", f"{_num(c['zenith'])},{_num(c['azimuth'])}",
@@ -162,4 +181,9 @@ def command_line(volume_arg, camera, options, tf_file="tilecast-tf.json", output
         args += ["--jitter", str(o["jitter"])]
     if o["preintegrated"]:
         args.append("--preintegrated")
+    region = region or {}
+    if region.get("crop") is not None:
+        args += ["--crop", ",".join(map(_num, region["crop"]))]
+    for plane in region.get("clip") or ():
+        args += ["--clip", ",".join(map(_num, plane))]
     return shlex.join([*args, "-o", output])

@@ -100,6 +100,16 @@ export function mount(root, transport, opts = {}) {
   const controls = el("div", { class: "tc-row" }, label("size ", sizeSel), label("step ", stepIn), label("ert ", ertIn),
     label("k ", kIn), label("blend ", blendSel), label("shading ", shadeIn), label("jitter ", jitterIn),
     label("pre-integration ", preintIn));
+  // Cut open: a crop box (per axis, a share of the extent) and one axis-aligned clipping plane.
+  const range = (role, value) => el("input", { type: "range", min: 0, max: 1000, step: 1, value, "data-role": role, class: "tc-range" });
+  const cropIn = ["x", "y", "z"].map((a) => [range(`crop-${a}0`, 0), range(`crop-${a}1`, 1000)]);
+  const planeIn = el("input", { type: "checkbox", "data-role": "plane" });
+  const planeAxis = el("select", { "data-role": "plane-axis" }, ...["x", "y", "z"].map((a) => el("option", { value: a }, a)));
+  const planePos = range("plane-position", 500);
+  const planeFlip = el("input", { type: "checkbox", "data-role": "plane-flip" });
+  const cutRow = el("div", { class: "tc-row" },
+    ...["x", "y", "z"].map((a, i) => label(`crop ${a} `, el("span", { class: "tc-pair" }, ...cropIn[i]))));
+  const planeRow = el("div", { class: "tc-row" }, label("clip plane ", planeIn), planeAxis, planePos, label("flip ", planeFlip));
   const tfbar = el("div", { class: "tc-row" },
     ...WIDGET_KINDS.map((k) => button(`add-${k}`, `+ ${k}`, () => arm(k), `click the histogram to place a ${k}`)),
     button("add-point", "+ point", () => arm("point"), "1-D: click the histogram to add an opacity point (height = opacity)"),
@@ -113,7 +123,7 @@ export function mount(root, transport, opts = {}) {
   root.append(
     el("div", { class: "tc-main" }, frame, readout, camline),
     el("div", { class: "tc-side" },
-      el("div", { class: "tc-section" }, el("h3", {}, "view"), views, controls),
+      el("div", { class: "tc-section" }, el("h3", {}, "view"), views, controls, cutRow, planeRow),
       el("div", { class: "tc-section" }, el("h3", {}, "transfer function (log histogram: density × gradient magnitude)"),
         hcanvas, tfbar, tfbar2),
       el("div", { class: "tc-section" }, actions, command, status)));
@@ -158,7 +168,7 @@ export function mount(root, transport, opts = {}) {
     if (!S.info) return;
     const id = S.nextId++;
     S.sent.set(id, performance.now());
-    send({ type: "render", id, camera: cameraMsg(), options: S.options, coarse });
+    send({ type: "render", id, camera: cameraMsg(), options: S.options, region: regionMsg(), coarse });
     return id;
   }
   const renderCoarse = () => { clearTimeout(S.fullTimer); return render(true); };
@@ -254,6 +264,30 @@ export function mount(root, transport, opts = {}) {
   }, { passive: false });
   frame.addEventListener("dblclick", () => S.info && resetCamera());
 
+  function regionMsg() {
+    const ext = S.info.volume.extent_xyz;
+    const share = cropIn.map(([lo, hi]) => [parseInt(lo.value, 10), parseInt(hi.value, 10)]);
+    const full = share.every(([lo, hi]) => lo === 0 && hi === 1000);
+    const crop = full ? null : share.flatMap(([lo, hi], i) => {
+      const a = Math.min(lo, hi), b = Math.max(Math.max(lo, hi), a + 1);    // never an empty box
+      return [r4(ext[i] * a / 1000), r4(ext[i] * b / 1000)];
+    });
+    const clip = [];
+    if (planeIn.checked) {
+      const i = ["x", "y", "z"].indexOf(planeAxis.value);
+      const point = S.info.volume.centre.slice(), normal = [0, 0, 0];
+      point[i] = r4(ext[i] * parseInt(planePos.value, 10) / 1000);
+      normal[i] = planeFlip.checked ? -1 : 1;
+      clip.push([...point, ...normal]);
+    }
+    return { crop, clip };
+  }
+  for (const input of [...cropIn.flat(), planePos]) {
+    input.addEventListener("input", () => renderCoarse());
+    input.addEventListener("change", () => renderFull());
+  }
+  for (const input of [planeIn, planeAxis, planeFlip]) input.addEventListener("change", () => renderFull());
+
   // ------------------------------------------------------------------ options
   const readOptions = () => {
     S.options = { k: parseInt(kIn.value, 10), step: parseFloat(stepIn.value), ert: parseFloat(ertIn.value),
@@ -293,7 +327,7 @@ export function mount(root, transport, opts = {}) {
   function saveTf() {
     if (S.spec) download(new Blob([JSON.stringify(S.spec, null, 1)], { type: "application/json" }), "tilecast-tf.json");
   }
-  function askPng() { send({ type: "png", id: S.nextId++, camera: cameraMsg(), options: S.options }); }
+  function askPng() { send({ type: "png", id: S.nextId++, camera: cameraMsg(), options: S.options, region: regionMsg() }); }
   function copyCommand() {
     const text = command.textContent;
     if (!text) return;
