@@ -31,6 +31,11 @@ def main(argv):
     vol = scenes.volume(vol_name) if vol_name != "-" else None
     dr = distributed.DistributedRenderer(path, ert=float(ert), step=0.5, lanes=8, **options)
     tf = scenes.transfer_function(vol, tf_name) if tf_name != "-" else dr.default_transfer_function()
+    if tf_name == "-":
+        h = dr.global_histogram()
+        if dr.rank == 0:
+            np.savez(f"{out}-hist.npz", histogram=h.histogram, density_edges=h.histogram_edges[0],
+                     gradient_edges=h.histogram_edges[1], table=tf.table)
     for i, view in enumerate(views.split("|")):
         frame = dr.render(tf, camera(vol if vol is not None else dr, view, int(size)))
         if frame is not None:

@@ -227,6 +227,22 @@ def test_ranks_match_reference_and_single_process(n, random16, tmp_path):
         assert_images_close(img, single, TOL, f"mpi{n}-{view[:12]}-vs-single")
 
 
+@needs_mpi
+@pytest.mark.parametrize("vol_name", ["random16", "odd"])
+def test_whole_volume_histogram_and_automatic_tf(vol_name, tmp_path):
+    """The histogram the ranks sum from their bricks' owned vertices is build_index's of the whole
+    volume, bin for bin, so `mpiexec tilecast render` picks the single-process automatic TF."""
+    vol = scenes.volume(vol_name)
+    np.save(tmp_path / "v.npy", vol.data)
+    _worker(tmp_path, 3, tmp_path / "v.npy", "-", "-", ["z45_a102_far"], 8)
+    got = np.load(tmp_path / "out3-hist.npz")
+    idx = tc.build_index(tc.load(tmp_path / "v.npy"), cache=False)
+    np.testing.assert_array_equal(got["histogram"], idx.histogram)
+    np.testing.assert_array_equal(got["density_edges"], idx.histogram_edges[0])
+    np.testing.assert_array_equal(got["gradient_edges"], idx.histogram_edges[1])
+    np.testing.assert_array_equal(got["table"], tc.default_transfer_function(idx).table)
+
+
 def _slabs_volume():
     """Three slabs along x (densities 1, 2, 3 in the bricks of 3 ranks: x < 16, 16..32, > 32), each
     semi-transparent in its own colour: every order of compositing but the true one differs."""

@@ -252,6 +252,9 @@ class _Phase:
             result = fn(*args, **kw)
         except (Exception, MemoryError) as e:      # any failure: every rank must hear of it
             error = e if not isinstance(e, MemoryError) else TilecastError("out of memory")
+            if not isinstance(e, (TilecastError, MemoryError)):
+                import traceback                   # not a reported input error: show where, on this rank
+                traceback.print_exc()
         self.agree(error)
         return result
 
@@ -518,31 +521,43 @@ def _global_histogram(dr):
         dens_lut = _histogram_bins(dens_edges, np.arange(int(dr.value_range[0]), int(dr.value_range[1]) + 1,
                                                          dtype=np.float64))
         lut_lo = int(dr.value_range[0])
-    def local_bins():
+    def local_counts():
+        """Counts per (density bin, gradient step) of the owned vertices, a few z rows at a time
+        (each with a one-row halo, so central differences see the same neighbours as in one piece)."""
         if dr.data is None:
-            return None, None
-        b = dr.brick
-        own = tuple(slice(a - d, (hi + 1 if hi == n - 1 else hi) - d)
-                    for a, hi, d, n in zip(b.lo, b.hi, b.data_lo, dr.shape))
-        grad = gradient_magnitude(dr.data, dr.spacing, scale)[own]
-        grad /= np.float32(unit * scale)
-        np.rint(grad, out=grad)
-        q = np.minimum(grad, GRADIENT_STEPS, out=grad).astype(np.uint16).reshape(-1)
-        del grad
-        return q, _density_bins(dr.data[own].reshape(-1), dens_edges, dens_lut, lut_lo)
+            return np.zeros((HIST_BINS[0], 1), np.int64)
+        b, data = dr.brick, dr.data
+        own = [(a - d, (hi + 1 if hi == n - 1 else hi) - d) for a, hi, d, n in zip(b.lo, b.hi, b.data_lo, dr.shape)]
+        (z0, z1), (y0, y1), (x0, x1) = own
+        fine = np.zeros((HIST_BINS[0], 1), np.int64)
+        chunk = max(1, (16 << 20) // max(data.shape[1] * data.shape[2], 1))
+        for c0 in range(z0, z1, chunk):
+            c1 = min(c0 + chunk, z1)
+            h0, h1 = max(c0 - 1, 0), min(c1 + 1, data.shape[0])
+            grad = gradient_magnitude(data[h0:h1], dr.spacing, scale)[c0 - h0:c1 - h0, y0:y1, x0:x1]
+            grad /= np.float32(unit * scale)
+            np.rint(grad, out=grad)
+            q = np.minimum(grad, GRADIENT_STEPS, out=grad).astype(np.int64).reshape(-1)
+            del grad
+            dbin = _density_bins(data[c0:c1, y0:y1, x0:x1].reshape(-1), dens_edges, dens_lut, lut_lo)
+            steps = max(int(q.max(initial=0)) + 1, fine.shape[1])
+            if steps > fine.shape[1]:
+                fine = np.pad(fine, ((0, 0), (0, steps - fine.shape[1])))
+            fine += np.bincount(dbin * steps + q, minlength=HIST_BINS[0] * steps).reshape(HIST_BINS[0], steps)
+        return fine
 
-    q, dbin = dr.phase.run(local_bins)
-    top = dr.comm.allreduce(int(q.max(initial=0)) if q is not None else 0, op=_mpi_op("MAX"))
-    gmax = float(np.float32(top) * unit)
+    fine = dr.phase.run(local_counts)
+    used_local = np.flatnonzero(fine.any(axis=0))
+    top = dr.comm.allreduce(int(used_local[-1]) if used_local.size else -1, op=_mpi_op("MAX"))
+    gmax = float(np.float32(max(top, 0)) * unit) if top >= 0 else 0.0
     ghi = gmax if gmax > 0 else 1.0
-    magnitudes = (np.arange(top + 1, dtype=np.float32) * unit).astype(np.float64)
+    magnitudes = (np.arange(fine.shape[1], dtype=np.float32) * unit).astype(np.float64)
     gbin = _histogram_bins(np.linspace(0.0, ghi, HIST_BINS[1] + 1), magnitudes)
-    hist = np.zeros(HIST_BINS[0] * HIST_BINS[1], np.int64)
-    if q is not None:
-        hist += np.bincount(dbin.astype(np.int64) * HIST_BINS[1] + gbin[q], minlength=hist.size)
+    hist = np.zeros(HIST_BINS, np.int64)
+    np.add.at(hist.T, gbin[used_local], fine[:, used_local].T)
     total = np.empty_like(hist)
     dr.comm.Allreduce(hist, total, op=_mpi_op("SUM"))
-    hist = total.reshape(HIST_BINS)
+    hist = total
     return SimpleNamespace(
         histogram=hist, background=dr.background, value_range=dr.value_range, gradient_max=gmax,
         hist_density_range=(float(vmin), float(vmax)), hist_gradient_range=(0.0, float(ghi)),
@@ -606,8 +621,14 @@ def cmd_render(args):
     zen, azi = args.view
 
     def camera():
-        cam = Camera.paper_view(dr.extent_xyz, zenith=zen, azimuth=azi, distance=args.distance, width=width,
-                                height=height, fov=args.fov)
+        target = getattr(args, "target", None)
+        if target is not None:           # --target (a pan), where this CLI has it: the viewer's camera
+            from .viewer.state import camera_for
+            cam = camera_for(dr.extent_xyz, zenith=zen, azimuth=azi, distance=args.distance, width=width,
+                             height=height, fov=args.fov, target=target)
+        else:
+            cam = Camera.paper_view(dr.extent_xyz, zenith=zen, azimuth=azi, distance=args.distance, width=width,
+                                    height=height, fov=args.fov)
         check_sample_reach(dr.shape, dr.spacing, cam, args.step)
         return cam
 
