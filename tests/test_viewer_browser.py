@@ -196,3 +196,44 @@ def test_clip_plane_control(browser, viewer):
     centre = viewer.engine.volume.extent_xyz / 2
     assert f"--clip {centre[0]:g},{centre[1]:g},{centre[2]:g},1,0,0" in command, command
     assert not np.array_equal(canvas_pixels(d), image_before)
+
+
+WIDGET_JS = """const done = arguments[arguments.length - 1];
+const token = new URLSearchParams(location.search).get("token");
+import(`/static/viewer.js?token=${token}`).then((mod) => {
+  // anywidget's model, bridged to a websocket of the same server: msg:custom hands (content, DataViews).
+  const ws = new WebSocket(`ws://${location.host}/ws?token=${token}`);
+  ws.binaryType = "arraybuffer";
+  const handlers = [];
+  const model = { get: (key) => (key === "size" ? 96 : undefined), send: (m) => ws.send(JSON.stringify(m)),
+                  on: (event, cb) => { if (event === "msg:custom") handlers.push(cb); } };
+  ws.onmessage = (e) => {
+    if (typeof e.data === "string") { handlers.forEach((cb) => cb(JSON.parse(e.data), [])); return; }
+    const [header, payload] = mod.decodeBinary(e.data);
+    handlers.forEach((cb) => cb(header, [new DataView(payload.buffer, payload.byteOffset, payload.byteLength)]));
+  };
+  ws.onopen = () => {
+    const el = document.createElement("div");
+    el.id = "widget";
+    document.body.append(el);
+    mod.default.render({ model, el });
+    done(true);
+  };
+}).catch((err) => done(String(err)));"""
+
+
+def test_widget_front_end_renders_through_a_model(browser, viewer):
+    """viewer.js's anywidget entry (its default export) mounts the same page on a model's
+    send / msg:custom and shows frames: the front end tc.show uses, run without Jupyter."""
+    d = browser
+    d.get(viewer.url)
+    full_frame_after(d, 0, "the page's first frame")
+    d.set_script_timeout(60)
+    assert d.execute_async_script(WIDGET_JS) is True
+    frames = wait(lambda: d.execute_script(
+        "const w = document.querySelector('#widget'); return w && w.tilecast ? w.tilecast.latencies : []"),
+        what="a frame in the widget")
+    assert frames[-1]["width"] == 96 and not frames[-1]["coarse"]
+    pixels = np.asarray(d.execute_script("""const c = document.querySelector('#widget [data-role=frame]');
+        return Array.from(c.getContext('2d').getImageData(0, 0, c.width, c.height).data);"""), np.uint8)
+    assert pixels.size == 96 * 96 * 4 and pixels.reshape(-1, 4)[:, :3].any()

@@ -83,7 +83,8 @@ export function mount(root, transport, opts = {}) {
   const fileIn = el("input", { type: "file", accept: ".json,application/json", class: "tc-hidden", "data-role": "tf-file" });
 
   const num = (role, value, attrs) => el("input", { type: "number", value, "data-role": role, ...attrs });
-  const sizeSel = el("select", { "data-role": "size" }, ...SIZES.map((s) => el("option", { value: s, selected: s === S.cam.width }, `${s}²`)));
+  const sizes = [...new Set([...SIZES, S.cam.width])].sort((a, b) => a - b);
+  const sizeSel = el("select", { "data-role": "size" }, ...sizes.map((s) => el("option", { value: s, selected: s === S.cam.width }, `${s}²`)));
   const stepIn = num("step", 0.5, { min: 0.05, max: 8, step: 0.05 });
   const ertIn = num("ert", 0.99, { min: 0.01, max: 1, step: 0.01 });
   const kIn = num("k", 70, { min: 0, max: 65536, step: 1 });
