@@ -155,6 +155,23 @@ def test_cli_binds_localhost_and_warns_for_other_hosts(volume_file, tmp_path):
         assert ("warning: listening on 0.0.0.0" in err) == warned, err
 
 
+def test_cli_errors_before_preprocessing(volume_file, tmp_path, capsys):
+    """Exit 2 with a message naming the problem: a missing volume, a port out of range, a port in
+    use (found before the volume is preprocessed)."""
+    import socket
+    from tilecast.cli import main
+    assert main(["view", str(tmp_path / "missing.json")]) == 2
+    assert "missing.json" in capsys.readouterr().err
+    assert main(["view", str(volume_file), "--port", "70000"]) == 2
+    assert "--port must lie in [0, 65535], got 70000" in capsys.readouterr().err
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", str(volume_file), "--port", str(port), "--no-cache"]) == 2
+    assert f"cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------- frames
 
 def test_frames_equal_the_renderer(viewer, reference_renderer):

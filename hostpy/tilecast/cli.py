@@ -206,7 +206,7 @@ def cmd_histogram(args):
 
 def cmd_view(args):
     from .viewer.cli import main as view_main
-    return view_main(args, _load(args), _progress(args))
+    return view_main(args, lambda: _load(args), _progress(args))
 
 
 def cmd_selftest(args):
