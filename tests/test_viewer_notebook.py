@@ -61,7 +61,7 @@ def test_show_widget_answers_the_protocol():
         errors = [m[0]["message"] for m in sent if m[0].get("type") == "error"]
     finally:
         w.close()
-        w.engine.close()
+    assert not w.engine._thread.is_alive()          # the widget's own render thread ended with it
     r = tc.Renderer(vol, device=device_spec(), cache=False)
     want = r.render(tc.TransferFunction.from_spec(BOX_TF), tc.Camera.paper_view(vol, 60.0, 102.0, "far", 64, 64))
     assert np.array_equal(png_pixels(png), want.to_uint8())

@@ -25,10 +25,10 @@ def _widget_class():
         _css = STATIC / "viewer.css"
         size = traitlets.Int(384).tag(sync=True)
 
-        def __init__(self, engine, size=384, **kwargs):
+        def __init__(self, engine, size=384, owns_engine=False, **kwargs):
             super().__init__(size=size, **kwargs)
             from .session import Session
-            self.engine = engine
+            self.engine, self._owns_engine = engine, owns_engine
             self.session = Session(engine, self._send_message)
             self.on_msg(self._on_message)
 
@@ -41,6 +41,8 @@ def _widget_class():
 
         def close(self):
             self.session.close()
+            if self._owns_engine:          # made by show() for this widget: its render thread goes too
+                self.engine.close()
             super().close()
 
     return Viewer
@@ -56,4 +58,4 @@ def show(volume, size=384, device=None, cache=True, subcube=None):
     if isinstance(volume, (str, Path)):
         name, volume = str(volume), load(volume)
     engine = Engine(volume, name, device=device, cache=cache, subcube=subcube)
-    return _widget_class()(engine, size=size)
+    return _widget_class()(engine, size=size, owns_engine=True)

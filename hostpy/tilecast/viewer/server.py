@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import hmac
 import json
-import logging
 import secrets
 import sys
 from importlib import resources
@@ -16,7 +15,6 @@ from aiohttp import WSCloseCode, WSMsgType, web
 from ..errors import TilecastError
 from .session import MAX_MESSAGE, Session, pack, parse_message
 
-log = logging.getLogger("tilecast.viewer")
 STATIC = {"viewer.js": "text/javascript", "viewer.css": "text/css"}
 SESSIONS = web.AppKey("sessions", set)   # the open websocket sessions (tests check none is left)
 SOCKETS = web.AppKey("sockets", set)
