@@ -9,7 +9,8 @@ page in headless chromium (tilecast.viewer.headless).
 Per image size: `single`, one orbit step at a time, waiting for its frame (coarse preview, then
 full frame); `drag`, orbit steps every 16 ms for 3 s as a mouse drag sends them (coarse; latest-wins
 slots drop what a newer step supersedes), the latency of each frame shown and the frames shown per
-second. Overhead = latency - the server's render time of that frame (JPEG encoding, websocket,
+second; `tf edit`, a gaussian widget moved along density one step at a time (each step a new TF:
+classification, then the coarse or full frame). Overhead = latency - the server's render time of that frame (JPEG encoding, websocket,
 decoding, drawing). Idle: the server process's CPU time (utime + stime from /proc) over 10 s with
 the page open and nothing changing. Medians; writes viewer-latency.json and viewer-latency.md."""
 from __future__ import annotations
@@ -61,6 +62,28 @@ def single(d, coarse, repeats):
 DRAG_JS = """const done = arguments[arguments.length - 1], t = window.tilecast, first = t.state.nextId;
 const timer = setInterval(() => t.orbit(0, 1, true), 16);
 setTimeout(() => { clearInterval(timer); done([first, t.state.nextId - 1]); }, arguments[0]);"""
+
+
+TF_EDIT = {"density_range": [0, 255], "gradient_range": [0, 120],
+           "widgets": [{"type": "gaussian", "center": [60, 40], "width": [12, 25], "opacity": 0.5,
+                        "color": [1.0, 0.7, 0.4]}]}
+
+
+def tf_edits(d, coarse, repeats, density_range):
+    """A gaussian widget moved along density step by step, as dragging it does: each step a new TF
+    (classification again) and its frame."""
+    lo, hi = density_range
+    rows = []
+    for i in range(repeats):
+        spec = json.loads(json.dumps(TF_EDIT))
+        spec["density_range"] = [lo, hi]
+        spec["widgets"][0]["center"][0] = lo + (0.2 + 0.02 * (i % 20)) * (hi - lo)
+        spec["widgets"][0]["width"][0] = 0.05 * (hi - lo)
+        fid = d.execute_script("return window.tilecast.editTf(arguments[0], arguments[1])", spec, coarse)
+        f = shown(d, fid)
+        if f["id"] == fid:
+            rows.append(f)
+    return rows
 
 
 def drag(d, seconds):
@@ -118,6 +141,15 @@ def main(argv=None):
             row["drag"] = summary(frames, requests, args.drag_seconds)
             results.append(row)
             print(json.dumps(row), flush=True)
+        # TF edits last (they leave the page on their TF): classification + Phase I/II per step.
+        size = int(args.sizes.split(",")[0])
+        shown(d, d.execute_script("return window.tilecast.setSize(arguments[0])", size))
+        hist = d.execute_script("return window.tilecast.state.info.histogram.density_range")
+        tf_edits(d, True, 2, hist)                                 # warm
+        row = {"size": size, "tf edit coarse": summary(tf_edits(d, True, args.repeats, hist)),
+               "tf edit full": summary(tf_edits(d, False, max(3, args.repeats // 2), hist))}
+        results.append(row)
+        print(json.dumps(row), flush=True)
         shown(d, d.execute_script("return window.tilecast.setSize(512)"))
         time.sleep(1.0)
         c0, t0 = cpu_seconds(server.pid), time.monotonic()
@@ -150,7 +182,7 @@ def main(argv=None):
           "| size | case | pixels rendered | latency ms | p90 ms | render ms | encode ms | overhead ms | shown / s |",
           "|---|---|---|---|---|---|---|---|---|"]
     for row in results:
-        for case in ("coarse", "full", "drag"):
+        for case in (c for c in row if c != "size"):
             s = row[case]
             md.append(f"| {row['size']}² | {case} | {s['pixels']} | {s['latency_ms']:.0f} | {s['latency_p90_ms']:.0f} | "
                       f"{s['render_ms']:.0f} | {s['encode_ms']:.1f} | {s['overhead_ms']:.0f} | "

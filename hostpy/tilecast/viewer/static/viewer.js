@@ -596,6 +596,8 @@ export function mount(root, transport, opts = {}) {
     // For scripted use (the browser tests and bench/viewer_latency.py): the same paths as the mouse.
     orbit(dz, da, coarse = true) { S.cam.zenith = clamp(S.cam.zenith + dz, 0.5, 179.5); S.cam.azimuth += da; return coarse ? renderCoarse() : renderFull(); },
     setSize(n) { sizeSel.value = String(n); S.cam.width = S.cam.height = n; return renderFull(); },
+    // A TF edit as a widget drag sends it: the TF, then a coarse (or full) frame; returns the frame id.
+    editTf(spec, coarse = true) { S.spec = spec; sendTf(); drawHist(); return coarse ? renderCoarse() : renderFull(); },
     adoptSpec,
   };
   root.tilecast = api;
