@@ -237,3 +237,51 @@ def test_widget_front_end_renders_through_a_model(browser, viewer):
     pixels = np.asarray(d.execute_script("""const c = document.querySelector('#widget [data-role=frame]');
         return Array.from(c.getContext('2d').getImageData(0, 0, c.width, c.height).data);"""), np.uint8)
     assert pixels.size == 96 * 96 * 4 and pixels.reshape(-1, 4)[:, :3].any()
+
+
+def test_resize_recolour_and_delete_widgets(browser, viewer):
+    """The editing gestures on a placed gaussian: drag its handle (both widths grow), recolour and
+    change its opacity through the inputs, then add a box, select it and delete it with the Delete key;
+    each edit is in the TF the page holds and brings a new frame."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+    d = open_page(browser, viewer)
+    spec, _, _ = _place_gaussian_on_peak(d, viewer)
+    g = spec["widgets"][0]
+    (d0, d1), (g0, g1) = viewer.engine.index.hist_density_range, viewer.engine.index.hist_gradient_range
+    hist = d.find_element(By.CSS_SELECTOR, "[data-role=histogram]")
+    w, h = hist.size["width"], hist.size["height"]
+    offset = lambda dens, grad: (int(round((dens - d0) / (d1 - d0) * w - w / 2)),
+                                 int(round(h / 2 - (grad - g0) / (g1 - g0) * h)))
+    spec_now = lambda: json.loads(d.execute_script("return window.tilecast.tfJSON()"))
+
+    before = last_id(d)
+    hx, hy = offset(g["center"][0] + g["width"][0], g["center"][1] + g["width"][1])
+    ActionChains(d).move_to_element_with_offset(hist, hx, hy).click_and_hold().move_by_offset(15, -10) \
+        .release().perform()
+    full_frame_after(d, before, "the frame after resizing")
+    resized = spec_now()["widgets"][0]
+    assert resized["width"][0] > g["width"][0] and resized["width"][1] > g["width"][1], (g, resized)
+    assert resized["center"] == g["center"]
+
+    before = last_id(d)
+    d.execute_script("""const c = document.querySelector('[data-role=colour]'); c.value = '#00ff00';
+        c.dispatchEvent(new Event('input'));
+        const o = document.querySelector('[data-role=opacity]'); o.value = '0.9';
+        o.dispatchEvent(new Event('input')); o.dispatchEvent(new Event('change'));""")
+    full_frame_after(d, before, "the frame after recolouring")
+    recoloured = spec_now()["widgets"][0]
+    assert recoloured["color"] == [0, 1, 0] and recoloured["opacity"] == 0.9
+
+    before = last_id(d)
+    d.find_element(By.CSS_SELECTOR, "[data-role=add-box]").click()
+    bx, by = offset(d0 + 0.85 * (d1 - d0), g0 + 0.8 * (g1 - g0))
+    ActionChains(d).move_to_element_with_offset(hist, bx, by).click().perform()
+    full_frame_after(d, before, "the frame with the box")
+    assert [x["type"] for x in spec_now()["widgets"]] == ["gaussian", "box"]
+    ActionChains(d).move_to_element_with_offset(hist, bx, by).click().perform()     # select it
+    before = last_id(d)
+    hist.send_keys(Keys.DELETE)
+    full_frame_after(d, before, "the frame after deleting")
+    assert [x["type"] for x in spec_now()["widgets"]] == ["gaussian"]
