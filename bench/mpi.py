@@ -8,7 +8,10 @@ Each round starts one `mpiexec -n N python -m tilecast.bench.mpi --worker ...` p
 turn (so the ratios compare runs of the same minute), and each worker renders every size and view
 once untimed, then once timed. A rank's PoCL gets cores / N threads (POCL_MAX_PTHREAD_COUNT), so
 N ranks share the machine's cores as one rank does. Bricks' indexes are cached in the bench's own
-cache folder (the first round builds them; its preprocessing time is reported apart). Memory per
+cache folder (the first round builds them; its preprocessing time is reported apart), a temporary
+one removed at the end unless TILECAST_BENCH_MPI_CACHE names one to keep. `--model` (which needs the
+rmi dataset) adds the node model of docs/distributed.md; `--skip-runs --model` recomputes it from
+OUT.json and a kept cache. Memory per
 rank is the peak resident set (VmHWM) at the end of the worker; bonsai's gzip file is decompressed
 to a .raw first, so that every rank maps the file and reads only its brick.
 """
@@ -121,7 +124,7 @@ def main(argv=None):
         return _write_model(result, args)
 
     cores = os.cpu_count() or 1
-    folder = Path(tempfile.mkdtemp(prefix="tilecast-bench-mpi-"))
+    folder = Path(tempfile.mkdtemp(prefix="tilecast-bench-mpi-"))      # removed at the end
     cache = Path(os.environ.get("TILECAST_BENCH_MPI_CACHE", folder / "cache"))
     ranks = [int(v) for v in args.ranks.split(",")]
     sizes = [int(v) for v in args.sizes.split(",")]
@@ -151,8 +154,12 @@ def main(argv=None):
     out.with_suffix(".json").write_text(json.dumps(result, indent=1))
     out.with_suffix(".md").write_text(report(result))
     print(report(result))
-    if args.model:
-        _write_model(result, args)
+    try:
+        if args.model:
+            _write_model(result, args)
+    finally:
+        import shutil                        # the volume copies, and the caches unless kept elsewhere
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _write_model(result, args):
