@@ -492,6 +492,16 @@ def _histogram_bins(edges, values):
     return np.clip(i, 0, len(edges) - 2)
 
 
+def _add_counts(total, counts):
+    """total + counts over gradient steps, total widened (at least doubling) when counts is wider."""
+    width = counts.shape[1]
+    if width > total.shape[1]:
+        wider = min(max(width, 2 * total.shape[1]), GRADIENT_STEPS + 1)
+        total = np.pad(total, ((0, 0), (0, wider - total.shape[1])))
+    total[:, :width] += counts
+    return total
+
+
 class _Slab:
     """The index parts of subcube layers [s0, s1), computed from vertex rows s0*B .. s1*B; a single
     layer too big for the slab budget is done in `bands` bands of subcube rows along y, each with
@@ -505,12 +515,14 @@ class _Slab:
         h0, h1 = max(v0 - 1, 0), min(v1 + 1, nz)            # halo rows for the central differences
         rows = read_rows(data, h0, h1)
         edges = np.unique(np.linspace(0, grid[1], bands + 1).astype(int))
-        parts = [_band(volume, B, grid, s0, s1, int(y0), int(y1), rows, h0, unit, dens_edges, dens_lut)
-                 for y0, y1 in zip(edges[:-1], edges[1:])]
-        steps = max(p["fine_hist"].shape[1] for p in parts)
-        self.fine_hist = np.zeros((HIST_BINS[0], steps), np.int64)
-        for p in parts:
-            self.fine_hist[:, :p["fine_hist"].shape[1]] += p["fine_hist"]
+        # Each band's (density bin, gradient step) counts are 256 x steps int64 (10 MB at 5000
+        # steps), so they are summed as the bands come rather than all kept to the end.
+        self.fine_hist = np.zeros((HIST_BINS[0], 1), np.int64)
+        parts = []
+        for y0, y1 in zip(edges[:-1], edges[1:]):
+            part = _band(volume, B, grid, s0, s1, int(y0), int(y1), rows, h0, unit, dens_edges, dens_lut)
+            self.fine_hist = _add_counts(self.fine_hist, part.pop("fine_hist"))
+            parts.append(part)
         self.sub_mm = np.concatenate([p["sub_mm"] for p in parts], axis=1)
         for name in ("brick_subcube", "brick_density", "brick_gradient"):
             setattr(self, name, np.concatenate([p[name] for p in parts]))
@@ -672,11 +684,7 @@ def _build(volume, B, progress=None, slab_budget=None):
     pool = ThreadPoolExecutor(workers) if workers > 1 else None
     made = pool.map(make_slab, starts) if pool else map(make_slab, starts)
     for part in (progress(made, "preprocessing", len(starts)) if progress else made):
-        width = part.fine_hist.shape[1]
-        if width > fine_hist.shape[1]:
-            wider = min(max(width, 2 * fine_hist.shape[1]), GRADIENT_STEPS + 1)
-            fine_hist = np.pad(fine_hist, ((0, 0), (0, wider - fine_hist.shape[1])))
-        fine_hist[:, :width] += part.fine_hist
+        fine_hist = _add_counts(fine_hist, part.fine_hist)
         for name, g in grown.items():
             g.append(getattr(part, name))
         for j in range(levels):
