@@ -891,3 +891,17 @@ def test_mapped_pages_are_found_through_base(tmp_path):
     assert isinstance(slabs._mapping(np.asarray(mapped.T[0:2])), mmap_module.mmap)
     assert slabs._mapping(np.asarray(sample("uint16"))[0:2]) is None
     assert np.array_equal(slabs.read_rows(mapped.T, 1, 3), sample("uint16").T[1:3])
+
+
+def test_load_without_the_range_pass_reads_no_voxel_and_cannot_be_indexed(tmp_path):
+    """range_pass=False (distributed.py's bricks): the range stays unknown, even for data holding
+    NaN, and build_index refuses such a volume rather than index a guessed range."""
+    data = np.zeros((4, 5, 6), np.float32)
+    data[1, 2, 3] = np.nan
+    np.save(tmp_path / "nan.npy", data)
+    with pytest.raises(tc.VolumeDataError, match="NaN"):
+        tc.load(tmp_path / "nan.npy", cache=False)
+    vol = tc.load(tmp_path / "nan.npy", cache=False, range_pass=False)
+    assert vol.value_range is None and vol.background is None and vol.shape == (4, 5, 6)
+    with pytest.raises(tc.VolumeDataError, match="range_pass=False"):
+        tc.build_index(vol, cache=False)

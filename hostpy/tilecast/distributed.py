@@ -210,15 +210,8 @@ def open_lazily(path, background=None):
     """tilecast.load(path) without its pass over all the data for the value range: the voxels stay
     mapped (raw, npy, nrrd) or as the reader's slab source; gzip data is decompressed (it cannot be
     seeked). The range is set from the bricks' ranges by the caller (DistributedRenderer)."""
-    from . import io, volume as volume_mod
-    real = getattr(volume_mod, "_checked_range", None)
-    if real is None:                      # the range pass moved: load as usual (one pass over the data)
-        return io.load(path, background=background, mmap=True, cache=False)
-    volume_mod._checked_range = lambda data, name: (0.0, 0.0)
-    try:
-        return io.load(path, background=background, mmap=True, cache=False)
-    finally:
-        volume_mod._checked_range = real
+    from . import io
+    return io.load(path, background=background, mmap=True, cache=False, range_pass=False)
 
 
 def read_brick(data, brick):

@@ -55,7 +55,7 @@ class OrientationWarning(UserWarning):
 MMAP_THRESHOLD = 256 << 20
 
 
-def load(path, background=None, mmap=None, cache=True, series=None, level=None) -> Volume:
+def load(path, background=None, mmap=None, cache=True, series=None, level=None, range_pass=True) -> Volume:
     """Load a volume, choosing the reader by file suffix or, for a folder, by what it holds.
 
     Besides .npy, raw + JSON sidecar and NRRD (read here), tilecast.readers reads NIfTI, DICOM
@@ -69,17 +69,18 @@ def load(path, background=None, mmap=None, cache=True, series=None, level=None) 
 
     cache: when the index cache (preprocess.default_cache_dir) remembers the value range of exactly
     these files (path, size, mtime, ctime, inode, device unchanged), the volume takes it instead of
-    a pass over the data; cache=False always passes over the data.
+    a pass over the data; cache=False always passes over the data. range_pass=False makes no pass
+    and leaves the range unknown (Volume's range_pass): the volume can only hand out parts of itself.
     """
-    previous = getattr(_opened, "files", None), getattr(_opened, "cache", False)
-    _opened.files, _opened.cache = [], bool(cache)
+    previous = getattr(_opened, "files", None), getattr(_opened, "cache", False), getattr(_opened, "range_pass", True)
+    _opened.files, _opened.cache, _opened.range_pass = [], bool(cache), bool(range_pass)
     try:
         volume = _load(Path(path), background, mmap, series, level)
         # What the voxels came from, as stat saw each file before it was read: the index cache keys a
         # file-backed volume on this instead of hashing all its data again (preprocess.cache_key).
         volume.file_identity = tuple(dict.fromkeys(_opened.files))
     finally:
-        _opened.files, _opened.cache = previous
+        _opened.files, _opened.cache, _opened.range_pass = previous
     return volume
 
 
@@ -174,7 +175,7 @@ def _volume(data, spacing, background, name, source):
         known = known_value_range(tuple(dict.fromkeys(files)), data.shape, data.dtype)
     try:
         return Volume(data, spacing=spacing, background=background, name=name, source=str(source),
-                      known_range=known)
+                      known_range=known, range_pass=getattr(_opened, "range_pass", True))
     except VolumeDataError as e:
         raise VolumeDataError(f"{source}: {e}") from None
 

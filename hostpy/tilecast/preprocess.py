@@ -400,6 +400,9 @@ def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, pro
 
     progress: None or a callable (iterable, description, total) -> iterable that reports on long
     loops (the CLI passes progress.progress_bar())."""
+    if volume.value_range is None:
+        raise VolumeDataError(f"{volume.name}: opened without its value range (range_pass=False), so it "
+                              "cannot be indexed; load it with the range pass")
     if subcube not in SUBCUBE_SIZES:
         raise RenderOptionError(f"subcube size must be one of {', '.join(map(str, SUBCUBE_SIZES))} cells, "
                                 f"got {subcube!r}")

@@ -26,9 +26,11 @@ class Volume:
     """
 
     def __init__(self, data, spacing=(1.0, 1.0, 1.0), background=None, name="volume", source=None,
-                 known_range=None):
+                 known_range=None, range_pass=True):
         """data: a 3-D array, or a slab source (slabs.py) for a volume that is read a slab of z
-        slices at a time and never held in memory as a whole."""
+        slices at a time and never held in memory as a whole. range_pass=False leaves the value
+        range unknown (None) instead of reading all the data: such a volume only hands out parts of
+        itself (distributed.py reads one brick of it) and cannot be indexed or rendered."""
         # An array stays what it is (a memmap one, so that passes can release its pages); any other
         # slab source (slabs.py: a zarr or HDF5 array) is kept as it is and read a slab at a time.
         if not isinstance(data, np.ndarray):
@@ -49,7 +51,12 @@ class Volume:
         spacing = check_spacing(spacing, name)
         # known_range: (min, max) the caller vouches for (io.load's remembered range of an unchanged
         # file, checked finite when it was recorded), so the data is not read here.
-        lo, hi = _checked_range(data, name) if known_range is None else (float(known_range[0]), float(known_range[1]))
+        if known_range is not None:
+            lo, hi = float(known_range[0]), float(known_range[1])
+        elif range_pass:
+            lo, hi = _checked_range(data, name)
+        else:
+            lo = hi = None
         self.data = data
         self.spacing = spacing
         self.name = name
@@ -58,8 +65,8 @@ class Volume:
         # and what the file was: {"format", "reader", "orientation"} (readers.py; None for an array).
         self.file_identity = None
         self.format = None
-        self.value_range = (lo, hi)
-        self.background = float(lo) if background is None else float(background)
+        self.value_range = None if lo is None else (lo, hi)
+        self.background = (None if lo is None else float(lo)) if background is None else float(background)
 
     @property
     def shape(self):
