@@ -17,8 +17,10 @@
 
 // The subcube holding sample i (clamped into the grid) and the last sample, at most ib, before the
 // ray leaves its box through the nearest far face.
-inline int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_delta, __constant FrameParams* fp,
-                             int* sx, int* sy, int* sz)
+// (Forced inline, as march_subcube: called once per subcube crossed, PoCL kept it out of line with
+// its outputs in memory.)
+LANE_HELPER int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_delta, __constant FrameParams* fp,
+                                  int* sx, int* sy, int* sz)
 {
     const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
     float t = ((float)i + JIT(r)) * delta;
@@ -44,7 +46,7 @@ inline int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_delta
 
 // Samples ia..ib, all inside subcube (sx, sy, sz) up to rounding (a list block): no leap test (the
 // list holds it because the TF shows it). Returns 1 once the ray is opaque.
-inline int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta, float ert, SCENE_PARAMS)
+LANE_HELPER int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, float delta, float ert, SCENE_PARAMS)
 {
     const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
     const ulong mask = subcube_mask[sub];
