@@ -24,7 +24,7 @@ log = logging.getLogger("tilecast.viewer")
 
 KIND_ORDER = ("preset", "tf", "render", "png")   # within one client: a TF before the frame that needs it
 COARSE_SECONDS = 0.035       # render budget of a coarse frame (the 50 ms target less transport and decode)
-MAX_COARSE_FACTOR = 8.0
+MAX_COARSE_FACTOR = 16.0
 COARSE_MIN_SIDE = 96         # pixels: below this, fixed per-frame costs dominate and the preview says little
 JPEG_QUALITY = {False: 90, True: 75}
 RENDERERS_KEPT = 2           # option sets whose Renderer stays (two clients with different options)
