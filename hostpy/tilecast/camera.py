@@ -55,9 +55,11 @@ class Camera:
         self.tan_x = self.tan_y * self.width / self.height
 
     @classmethod
-    def paper_view(cls, volume, zenith=45.0, azimuth=102.0, distance="far", width=512, height=512, fov=30.0):
+    def paper_view(cls, volume, zenith=45.0, azimuth=102.0, distance="far", width=512, height=512, fov=30.0,
+                   target=None):
         """Target at the box centre, eye at zenith phi from +z and azimuth theta from +x; "far" puts
-        the bounding sphere just inside the view, "close" half as far. A number is a distance."""
+        the bounding sphere just inside the view, "close" half as far. A number is a distance.
+        target (x, y, z): look at that point instead, the eye moved with it (a pan)."""
         fov = _fov(fov)                       # checked first: a bad fov would otherwise show up as a bad eye
         ext = volume.extent_xyz if hasattr(volume, "extent_xyz") else np.asarray(volume, dtype=np.float64)
         centre = ext / 2
@@ -77,6 +79,8 @@ class Camera:
         phi, theta = np.radians(float(zenith)), np.radians(float(azimuth))
         direction = np.array([np.sin(phi) * np.cos(theta), np.sin(phi) * np.sin(theta), np.cos(phi)])
         up = (0.0, 0.0, 1.0) if abs(direction[2]) < 1 - 1e-9 else (0.0, 1.0, 0.0)
+        if target is not None:
+            centre = _vec3("target", target)
         return cls(centre + dist * direction, centre, up, fov, width, height)
 
     def pixel_rays(self):

@@ -113,9 +113,8 @@ def cmd_render(args):
     tf = TransferFunction.from_json(args.tf) if args.tf else None
     width, height = args.size
     zen, azi = args.view
-    from .viewer.state import camera_for        # the viewer's camera too: its command lines reproduce its frames
-    cam = camera_for(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
-                     fov=args.fov, target=args.target)
+    cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
+                            fov=args.fov, target=args.target)
     if args.no_probe:
         from .variants import ENV_PROBE
         os.environ[ENV_PROBE] = "0"

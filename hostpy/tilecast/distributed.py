@@ -616,14 +616,8 @@ def cmd_render(args):
     zen, azi = args.view
 
     def camera():
-        target = getattr(args, "target", None)
-        if target is not None:           # --target (a pan), where this CLI has it: the viewer's camera
-            from .viewer.state import camera_for
-            cam = camera_for(dr.extent_xyz, zenith=zen, azimuth=azi, distance=args.distance, width=width,
-                             height=height, fov=args.fov, target=target)
-        else:
-            cam = Camera.paper_view(dr.extent_xyz, zenith=zen, azimuth=azi, distance=args.distance, width=width,
-                                    height=height, fov=args.fov)
+        cam = Camera.paper_view(dr.extent_xyz, zenith=zen, azimuth=azi, distance=args.distance, width=width,
+                                height=height, fov=args.fov, target=getattr(args, "target", None))
         check_sample_reach(dr.shape, dr.spacing, cam, args.step)
         return cam
 

@@ -45,19 +45,6 @@ def _fields(where, obj, allowed, error):
     return obj
 
 
-def camera_for(volume, zenith=45.0, azimuth=102.0, distance="far", width=512, height=512, fov=30.0, target=None):
-    """Camera.paper_view's eye around the box centre, moved with the target when `target` (x, y, z)
-    is given (a pan): the camera `tilecast render --view --distance --target` and the viewer use."""
-    cam = Camera.paper_view(volume, zenith=zenith, azimuth=azimuth, distance=distance, width=width, height=height,
-                            fov=fov)
-    if target is None:
-        return cam
-    t = np.asarray(target, np.float64).reshape(3)
-    if np.array_equal(t, cam.target):
-        return cam
-    return Camera(cam.eye + (t - cam.target), t, cam.up, cam.fov, width, height)
-
-
 def parse_camera(obj, volume):
     """{zenith, azimuth, distance, target, fov, width, height} -> (Camera, the checked fields)."""
     obj = _fields("camera", obj, CAMERA_FIELDS, CameraError)
@@ -79,8 +66,8 @@ def parse_camera(obj, volume):
     for key in ("width", "height"):
         if key in obj:
             c[key] = _side(f"camera.{key}", obj[key])
-    cam = camera_for(volume, c["zenith"], c["azimuth"], c["distance"], c["width"], c["height"], c["fov"],
-                     c["target"])
+    cam = Camera.paper_view(volume, c["zenith"], c["azimuth"], c["distance"], c["width"], c["height"], c["fov"],
+                            c["target"])
     return cam, c
 
 
