@@ -123,3 +123,26 @@ def test_bad_mode_options(kwargs, needle):
     vol = tc.Volume(np.zeros((4, 4, 4), np.uint8))
     with pytest.raises(tc.RenderOptionError, match=needle):
         tc.Renderer(vol, cache=False, device=device_spec(), **kwargs)
+
+
+def test_with_options_renders_as_a_renderer_built_with_them():
+    """Renderer.with_options (what the viewer uses to change modes) shares the index and device but
+    renders bit for bit what a Renderer constructed with those options renders; it refuses options
+    it cannot change and checks the others as the constructor does."""
+    vol = tc.Volume(np.random.default_rng(5).integers(0, 255, size=(20, 21, 22), dtype=np.uint8))
+    base = tc.Renderer(vol, k=4, cache=False, device=device_spec())
+    tf = tc.auto_transfer_function(base.index)
+    cam = tc.Camera.paper_view(vol, width=24, height=24)
+    for changes in ({"blend": "mip"}, {"shading": True, "step": 0.7}, {"preintegrated": True, "k": 0},
+                    {"jitter": 3, "ert": 0.9, "lanes": 1}, {"block_size": 16, "tile_size": 8}):
+        derived = base.with_options(**changes)
+        assert derived.index is base.index and derived.rt is base.rt
+        built = tc.Renderer(vol, **{"k": 4, **changes}, cache=False, device=device_spec())
+        assert np.array_equal(derived.render(tf, cam).rgba, built.render(tf, cam).rgba), changes
+    assert base.blend == "composite" and base.jitter is None and base.k == 4     # base unchanged
+    with pytest.raises(tc.RenderOptionError, match="cannot change 'subcube'"):
+        base.with_options(subcube=16)
+    with pytest.raises(tc.RenderOptionError, match="shading applies to blend 'composite' only"):
+        base.with_options(blend="mip", shading=True)
+    with pytest.raises(tc.RenderOptionError, match="block_size"):
+        base.with_options(block_size=12)

@@ -1,6 +1,7 @@
 """Renderer and Frame: the two phases of Wang & JaJa put together for one volume."""
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -43,6 +44,11 @@ def frame_memory_bytes(width, height, k):
     return width * height * 32 + tiles * 4 + tiles * max(k, 1) * 4 // 8
 
 
+# The options Renderer.with_options changes on a built renderer.
+FRAME_OPTIONS = ("k", "step", "ert", "epsilon", "blend", "shading", "preintegrated", "jitter", "block_size",
+                 "tile_size", "lanes")
+
+
 class Renderer:
     """Preprocesses `volume` once (or loads its cached index) and renders frames of it.
 
@@ -55,11 +61,34 @@ class Renderer:
                  cache=True, cache_dir=None, verify_cache=False, blend="composite", shading=None, jitter=None,
                  preintegrated=False,
                  block_size=None, tile_size=DEFAULT_TILE, lanes=None, progress=None):
-        self.k = k
         # Checked before preprocessing, which can take minutes.
+        self._set_options(k=k, step=step, ert=ert, epsilon=epsilon, blend=blend, shading=shading,
+                          preintegrated=preintegrated, jitter=jitter, tile_size=tile_size, lanes=lanes)
+        self.volume = volume
+        self.progress = progress
+        self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir, progress=progress,
+                                 verify=verify_cache)
+        self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
+        idx = self.index
+        check_index(idx)
+        self.block_size = self._checked_block_size(block_size)
+        self._bufs = {
+            "brick_density": self.rt.to_device(idx.brick_density),
+            "brick_gradient": self.rt.to_device(idx.brick_gradient),
+            "brick_of": self.rt.to_device(idx.brick_of),
+            # per-subcube density min/max (constant subcubes' values, the projections' leaps)
+            "subcube_range": self.rt.to_device(idx.bono_levels[-1]),
+        }
+        self._tf_cache = (None, None)
+        self.work_groups = self.rt.compute_units
+        self._cache_dir = cache_dir
+        self._resolve_lanes()
+
+    def _set_options(self, k, step, ert, epsilon, blend, shading, preintegrated, jitter, tile_size, lanes):
+        """Check and set the frame options that need neither the index nor the device."""
+        self.k = k
         self.tile_size = _check_choice("tile_size", tile_size, TILE_SIZES)
-        if lanes is not None:
-            lanes = _check_choice("lanes", lanes, LANE_CHOICES, "or None")
+        self._lanes_asked = None if lanes is None else _check_choice("lanes", lanes, LANE_CHOICES, "or None")
         self.step = _check_positive("step", step)
         self.ert = float(ert)
         if not 0.0 < self.ert <= 1.0:
@@ -72,31 +101,40 @@ class Renderer:
                                    or not 0 <= jitter < 2**31):
             raise RenderOptionError(f"jitter must be None or an integer seed in [0, 2^31), got {jitter!r}")
         self.jitter = None if jitter is None else int(jitter)
-        self.volume = volume
-        self.progress = progress
-        self.index = build_index(volume, subcube=subcube, cache=cache, cache_dir=cache_dir, progress=progress,
-                                 verify=verify_cache)
-        self.rt = device if isinstance(device, clrt.Runtime) else clrt.default_runtime(device)
+
+    def _checked_block_size(self, block_size):
         idx = self.index
-        check_index(idx)
-        self.block_size = block_size
         if block_size is not None:
             ratio = _check_int("block_size", block_size, idx.subcube) // idx.subcube
             if block_size % idx.subcube or ratio & (ratio - 1) or ratio.bit_length() - 1 > idx.depth:
                 raise RenderOptionError(
                     f"block_size must be the subcube size ({idx.subcube}) times a power of two, at most "
                     f"{idx.subcube << idx.depth} for this volume, got {block_size!r}")
-        self._bufs = {
-            "brick_density": self.rt.to_device(idx.brick_density),
-            "brick_gradient": self.rt.to_device(idx.brick_gradient),
-            "brick_of": self.rt.to_device(idx.brick_of),
-            # per-subcube density min/max (constant subcubes' values, the projections' leaps)
-            "subcube_range": self.rt.to_device(idx.bono_levels[-1]),
-        }
-        self._tf_cache = (None, None)
-        self.work_groups = self.rt.compute_units
+        return block_size
+
+    def _resolve_lanes(self):
         from .variants import default_lanes     # probed once per device and kernel, then cached
-        self.lanes = default_lanes(self.rt, cache_dir) if lanes is None else lanes
+        self.lanes = default_lanes(self.rt, self._cache_dir) if self._lanes_asked is None else self._lanes_asked
+
+    def with_options(self, **changes):
+        """A Renderer of the same volume, index, device and device buffers with some of the options
+        in FRAME_OPTIONS changed (checked as the constructor checks them): no preprocessing, no
+        upload, the kernels already built reused. The last TF's classification is kept where the
+        new options leave it valid."""
+        unknown = sorted(set(changes) - set(FRAME_OPTIONS))
+        if unknown:
+            raise RenderOptionError(f"with_options cannot change {', '.join(map(repr, unknown))}; "
+                                    f"it changes {', '.join(FRAME_OPTIONS)}")
+        options = {"k": self.k, "step": self.step, "ert": self.ert, "epsilon": self.epsilon,
+                   "blend": self.blend, "shading": self.shading, "preintegrated": self.preintegrated,
+                   "jitter": self.jitter, "block_size": self.block_size, "tile_size": self.tile_size,
+                   "lanes": self._lanes_asked, **changes}
+        new = copy.copy(self)
+        block_size = options.pop("block_size")
+        new._set_options(**options)
+        new.block_size = new._checked_block_size(block_size)
+        new._resolve_lanes()
+        return new
 
     @property
     def k(self):

@@ -92,7 +92,7 @@ class Engine:
         if subcube is not None:
             base["subcube"] = subcube
         first = Renderer(volume, device=device, **base, **renderer_kwargs(OPTION_DEFAULTS))
-        self._base = dict(base, device=first.rt)
+        self._first = first
         self._renderers = OrderedDict([(self._key(OPTION_DEFAULTS), first)])
         self.index = first.index
         self.histogram = histogram_image(self.index)
@@ -153,12 +153,12 @@ class Engine:
         return tuple(sorted(options.items()))
 
     def renderer(self, options):
-        """The Renderer of these options (checked by its constructor), kept for the last few sets:
-        a new set reuses the device, and the cached index is mapped again, not rebuilt."""
+        """The Renderer of these options (checked by Renderer.with_options), kept for the last few
+        sets: each shares the first one's index, device and device buffers."""
         key = self._key(options)
         r = self._renderers.get(key)
         if r is None:
-            r = Renderer(self.volume, **self._base, **renderer_kwargs(options))
+            r = self._first.with_options(**renderer_kwargs(options))
             self._renderers[key] = r
             while len(self._renderers) > RENDERERS_KEPT:
                 self._renderers.popitem(last=False)
@@ -231,5 +231,5 @@ class Engine:
                               "bins": list(idx.histogram.shape)},
                 "options": dict(OPTION_DEFAULTS), "presets": list(presets.NAMES),
                 "limits": {"min_side": MIN_SIDE, "max_side": MAX_SIDE},
-                "device": self._base["device"].describe()}
+                "device": self._first.rt.describe()}
 
