@@ -39,7 +39,7 @@ from bench.datasets import load_dataset
 vol = load_dataset(cfg["dataset"], cfg["data"])
 cams = [tc.Camera.paper_view(vol, zenith=z, azimuth=az, distance=cfg["distance"], width=cfg["size"],
                              height=cfg["size"]) for z, az in cfg["views"]]
-r = tc.Renderer(vol, k=cfg["k"], device=cfg["device"])
+r = tc.Renderer(vol, k=cfg["k"], device=cfg["device"], **({"lanes": cfg["lanes"]} if cfg["lanes"] else {}))
 tf = tc.auto_transfer_function(r.index, "boundary")
 r.render(tf, cams[0])
 print(json.dumps({"ready": True, "lanes": getattr(r, "lanes", None)}), flush=True)
@@ -56,10 +56,10 @@ for line in sys.stdin:
 class _Local:
     """A kernels folder rendered in this process."""
 
-    def __init__(self, kernels, volume, cameras, k, device, tf):
+    def __init__(self, kernels, volume, cameras, k, device, tf, lanes=None):
         import tilecast as tc
         from tilecast.clrt import Runtime
-        self.r = tc.Renderer(volume, k=k, device=Runtime(device, kernels=kernels))
+        self.r = tc.Renderer(volume, k=k, device=Runtime(device, kernels=kernels), lanes=lanes)
         self.cameras, self.tf = cameras, tf
         self.lanes = self.r.lanes
 
@@ -115,10 +115,11 @@ def cpu_ghz():
 
 
 def compare(versions, volume, cameras, rounds, tf=None, k=70, device=None, worker_cfg=None, threads=None,
-            ghz=None):
+            ghz=None, lanes=None):
     """Paired rounds over versions (kernels folders, or 'tree:DIR'; the first is the baseline); tf
     None: the volume's automatic TF, as tilecast bench uses. worker_cfg: what a tree: worker needs to
-    load the same scene (dataset, data, size, distance, views). Returns a JSON-able dict."""
+    load the same scene (dataset, data, size, distance, views). lanes None: each version's own
+    choice (the probe's, or an old checkout's default). Returns a JSON-able dict."""
     import numpy as np
     import tilecast as tc
 
@@ -139,9 +140,9 @@ def compare(versions, volume, cameras, rounds, tf=None, k=70, device=None, worke
                 if v.startswith("tree:"):
                     if worker_cfg is None:
                         raise ValueError("a tree: version needs worker_cfg (the scene by name)")
-                    runners.append(_Tree(v[5:], dict(worker_cfg, k=k, device=device), tmp))
+                    runners.append(_Tree(v[5:], dict(worker_cfg, k=k, device=device, lanes=lanes), tmp))
                 else:
-                    loc = _Local(v, volume, cameras, k, device, tf_of)
+                    loc = _Local(v, volume, cameras, k, device, tf_of, lanes)
                     loc.r.render(tf_of(loc.r), cameras[0])          # build and warm up
                     runners.append(loc)
             seconds = [[0.0] * len(runners) for _ in range(rounds)]
@@ -185,6 +186,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, help="POCL_MAX_PTHREAD_COUNT for this run (default: the CPUs)")
     p.add_argument("--ghz", type=float, help="CPU clock for cycles per step (default: /proc/cpuinfo)")
     p.add_argument("--device")
+    p.add_argument("--lanes", type=int, help="the same lanes for every version (default: each one's own choice)")
     p.add_argument("--json", help="write the result here as well")
     a = p.parse_args(argv)
     if len(a.kernels) < 2:
@@ -211,7 +213,7 @@ def main(argv=None):
         cfg = {"dataset": a.dataset, "data": str(folder), "size": a.size, "distance": a.distance,
                "views": [list(v) for v in VIEWS]}
         res = compare(a.kernels, vol, cams, a.rounds, k=a.k, device=a.device, worker_cfg=cfg,
-                      threads=a.threads or os.cpu_count(), ghz=a.ghz)
+                      threads=a.threads or os.cpu_count(), ghz=a.ghz, lanes=a.lanes)
     except TilecastError as e:
         print(f"kernel_ab: {e}", file=sys.stderr)
         return 2
