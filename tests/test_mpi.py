@@ -342,3 +342,29 @@ def test_a_failing_rank_fails_every_rank(fault, tmp_path):
     assert len(lines) == 2, proc.stderr                   # rank 0 and rank 1 both report rank 1's error
     assert all(message in ln for ln in lines), proc.stderr
     assert not out.exists() and not list(tmp_path.glob("*.png*"))
+
+
+@pytest.mark.parametrize("view", [(45, 102), (15, 12), (75, 200), (90, 0)])
+def test_footprint_holds_every_pixel_whose_ray_meets_the_box(view):
+    """distributed.footprint against a slab test of every pixel's centre ray (closed form): no
+    pixel that sees the box lies outside the window, and the window is not the whole screen."""
+    from tilecast.distributed import footprint
+    lo, hi = np.array([4.0, 10.0, 2.0]), np.array([19.0, 14.0, 30.0])
+    cam = tc.Camera.paper_view(np.array([40.0, 30.0, 32.0]), zenith=view[0], azimuth=view[1], width=64, height=48)
+    x0, y0, x1, y1 = footprint(cam, lo, hi)
+    d = cam.pixel_rays()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - cam.eye) / d, (hi - cam.eye) / d
+    near = np.nanmax(np.minimum(t0, t1), axis=1)
+    far = np.nanmin(np.maximum(t0, t1), axis=1)
+    hits = (near <= far) & (far > 0)
+    rows, cols = np.nonzero(hits.reshape(48, 64))
+    assert rows.size > 0
+    assert x0 <= cols.min() and cols.max() < x1 and y0 <= rows.min() and rows.max() < y1
+    assert (x1 - x0) * (y1 - y0) < 64 * 48
+
+
+def test_footprint_of_a_box_around_the_eye_is_none():
+    from tilecast.distributed import footprint
+    cam = tc.Camera((5.0, 5.0, 5.0), (6.0, 5.0, 5.0), fov=60, width=16, height=16)
+    assert footprint(cam, np.zeros(3), np.full(3, 10.0)) is None

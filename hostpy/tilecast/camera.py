@@ -2,6 +2,8 @@
 from the top, casts one ray through its centre."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from .errors import CameraError
@@ -53,6 +55,39 @@ class Camera:
         self.true_up = np.cross(self.right, self.forward)
         self.tan_y = float(np.tan(np.radians(self.fov) / 2))
         self.tan_x = self.tan_y * self.width / self.height
+        # A window (Camera.window) shows the pixels [x0, x0 + width) x [y0, y0 + height) of an image
+        # of full_width x full_height; tan_x and tan_y stay those of the full image.
+        self.offset = (0, 0)
+        self.full_width, self.full_height = self.width, self.height
+
+    def window(self, x0, y0, width, height):
+        """The camera of the pixels [x0, x0 + width) x [y0, y0 + height) of this camera's image:
+        each of its pixels casts the ray of that pixel of the full image (to float32 rounding in
+        the kernel). A sort-last rank renders its brick's screen footprint so (distributed.py)."""
+        try:
+            x0, y0, width, height = (int(v) for v in (x0, y0, width, height))
+        except (TypeError, ValueError):
+            raise CameraError(f"window must be four integers x0, y0, width, height, got "
+                              f"{(x0, y0, width, height)!r}") from None
+        if not (0 <= x0 and 0 <= y0 and width >= 1 and height >= 1
+                and x0 + width <= self.width and y0 + height <= self.height):
+            raise CameraError(f"window {width}x{height} at ({x0}, {y0}) must lie inside the "
+                              f"{self.width}x{self.height} image")
+        win = copy.copy(self)
+        win.width, win.height = width, height
+        win.offset = (self.offset[0] + x0, self.offset[1] + y0)
+        return win
+
+    def ray_basis(self):
+        """(forward, right, up, tan_x, tan_y) for the kernel's pixel rays: pixel (px, py) of this
+        image looks along forward + u * right + v * up, u = (2 (px + 0.5) / width - 1) tan_x and
+        v = (1 - 2 (py + 0.5) / height) tan_y; a window shifts forward and scales the tangents."""
+        if self.offset == (0, 0) and (self.width, self.height) == (self.full_width, self.full_height):
+            return self.forward, self.right, self.true_up, self.tan_x, self.tan_y
+        (x0, y0), fw, fh = self.offset, self.full_width, self.full_height
+        forward = (self.forward + ((2 * x0 + self.width - fw) / fw) * self.tan_x * self.right
+                   + ((fh - self.height - 2 * y0) / fh) * self.tan_y * self.true_up)
+        return forward, self.right, self.true_up, self.tan_x * self.width / fw, self.tan_y * self.height / fh
 
     @classmethod
     def paper_view(cls, volume, zenith=45.0, azimuth=102.0, distance="far", width=512, height=512, fov=30.0,
@@ -85,8 +120,8 @@ class Camera:
 
     def pixel_rays(self):
         """(H*W, 3) unit directions, row-major from the top row (for tests and host-side tools)."""
-        i = (np.arange(self.width) + 0.5) * (2.0 / self.width) - 1.0
-        j = 1.0 - (np.arange(self.height) + 0.5) * (2.0 / self.height)
+        i = (np.arange(self.width) + self.offset[0] + 0.5) * (2.0 / self.full_width) - 1.0
+        j = 1.0 - (np.arange(self.height) + self.offset[1] + 0.5) * (2.0 / self.full_height)
         u, v = np.meshgrid(i * self.tan_x, j * self.tan_y)
         d = self.forward + u[..., None] * self.right + v[..., None] * self.true_up
         return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
@@ -102,8 +137,8 @@ class Camera:
         safe = np.where(z > 0, z, 1.0)
         u = dot(self.right) / safe
         v = dot(self.true_up) / safe
-        i = (u / self.tan_x + 1.0) * (self.width / 2.0) - 0.5
-        j = (1.0 - v / self.tan_y) * (self.height / 2.0) - 0.5
+        i = (u / self.tan_x + 1.0) * (self.full_width / 2.0) - 0.5 - self.offset[0]
+        j = (1.0 - v / self.tan_y) * (self.full_height / 2.0) - 0.5 - self.offset[1]
         return i, j, z
 
     def __repr__(self):

@@ -401,12 +401,41 @@ class DistributedRenderer:
         return Frame(final, stats)
 
     def _render_local(self, tf, camera, crop, clip):
+        """This rank's partial image, full size: rendered over the screen footprint of its kept box
+        only (a Camera.window), the rest transparent."""
         if self.renderer is None:
             return None
         region = self._region(crop, clip)
         if region is None:
             return None
-        return self.renderer.render(tf, self._local_camera(camera), crop=region)
+        cam = self._local_camera(camera)
+        window = None if self.renderer.jitter is not None else footprint(cam, region.lo, region.hi)
+        if window is None:             # the eye at or inside the box's depth range, or a jittered frame
+            return self.renderer.render(tf, cam, crop=region)
+        x0, y0, x1, y1 = window
+        if x1 <= x0 or y1 <= y0:
+            return None
+        part = self.renderer.render(tf, cam.window(x0, y0, x1 - x0, y1 - y0), crop=region)
+        from .frame import Frame
+        image = np.zeros((cam.height, cam.width, 4), np.float32)
+        image[y0:y1, x0:x1] = part.rgba
+        return Frame(image, dict(part.stats, window=[x0, y0, x1 - x0, y1 - y0]))
+
+
+def footprint(camera, lo, hi):
+    """The pixels (x0, y0, x1, y1), ends exclusive, whose centre rays can meet the world box
+    [lo, hi] (x, y, z), a pixel of margin each side; None when some corner is not in front of the
+    eye (the projection does not bound the box then). Jittered frames are rendered whole: the
+    kernel's jitter hashes the window's own pixel indices."""
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    i, j, depth = camera.project(corners)
+    if (depth <= 1e-9 * max(1.0, float(np.abs(corners).max()))).any():
+        return None
+    x0 = int(np.clip(np.floor(i.min()) - 1, 0, camera.width))
+    x1 = int(np.clip(np.ceil(i.max()) + 2, 0, camera.width))
+    y0 = int(np.clip(np.floor(j.min()) - 1, 0, camera.height))
+    y1 = int(np.clip(np.ceil(j.max()) + 2, 0, camera.height))
+    return x0, y0, x1, y1
 
 
 def _mpi_op(name):

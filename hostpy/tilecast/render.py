@@ -240,8 +240,7 @@ class Renderer:
         fp = np.zeros((), FRAME_DTYPE)
         fp["eye"] = camera.eye / spacing_xyz
         fp["inv_spacing"] = 1.0 / spacing_xyz
-        fp["forward"], fp["right"], fp["up"] = camera.forward, camera.right, camera.true_up
-        fp["tan_x"], fp["tan_y"] = camera.tan_x, camera.tan_y
+        fp["forward"], fp["right"], fp["up"], fp["tan_x"], fp["tan_y"] = camera.ray_basis()
         fp["delta"] = self.step * min(idx.spacing)
         fp["ert"] = self.ert
         (dlo, dhi), (glo, ghi) = tf.density_range, tf.gradient_range
