@@ -61,21 +61,28 @@ LANE_HELPER int integrate_step(Ray* r, Acc* acc, LaneCells c, laneI last, uint i
     // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
     if (!SHADING && live == ALL_LANES) {
         // Every lane composites: straight-line, without a branch per lane, and one termination test
-        // at the end. Opacity never decreases, so if the last lane leaves it below ert no earlier one
-        // reached it; if the last one did, the loop below redoes the step lane by lane from the state
-        // saved here. (Fields, not a struct copy: that becomes an intrinsic Oclgrind lacks.)
-        const float cr = acc->cr, cg = acc->cg, cb = acc->cb, ca = acc->ca;
-        const uint comp = acc->comp;
+        // at the end. The opacity chain runs first, alone (the colours only need its weights), then
+        // the colours. Opacity never decreases, so if the last lane leaves it below ert no earlier
+        // one reached it; if it does not, the loop below does the step lane by lane.
+        LaneFloats w;
+        float ca = acc->ca;
 #pragma unroll
-        for (int n = 0; n < LANES; ++n)
-            blend_entry(acc, table + entry.a[n]);
-        if (acc->ca < ert)
+        for (int n = 0; n < LANES; ++n) {
+            w.a[n] = 1.0f - ca;
+            ca += w.a[n] * table[entry.a[n] + 3];
+        }
+        if (ca < ert) {
+#pragma unroll
+            for (int n = 0; n < LANES; ++n) {
+                __global const float* e = table + entry.a[n];
+                acc->cr += w.a[n] * e[0];
+                acc->cg += w.a[n] * e[1];
+                acc->cb += w.a[n] * e[2];
+            }
+            acc->ca = ca;
+            acc->comp += LANES;
             return 0;
-        acc->cr = cr;
-        acc->cg = cg;
-        acc->cb = cb;
-        acc->ca = ca;
-        acc->comp = comp;
+        }
     }
     uint todo = live, counted = in_range;
     while (todo) {
