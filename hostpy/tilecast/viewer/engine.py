@@ -31,16 +31,20 @@ RENDERERS_KEPT = 2           # option sets whose Renderer stays (two clients wit
 
 
 def jpeg_bytes(pixels, quality):
+    """JPEG of (H, W, 3) RGB or (H, W, 4) RGBX uint8 pixels (the fourth channel is not encoded)."""
     import simplejpeg
-    return simplejpeg.encode_jpeg(np.ascontiguousarray(pixels), quality=quality, colorspace="RGB")
+    pixels = np.ascontiguousarray(pixels)
+    return simplejpeg.encode_jpeg(pixels, quality=quality, colorspace="RGBX" if pixels.shape[2] == 4 else "RGB")
 
 
 def preview_pixels(frame):
-    """uint8 RGB over black for the JPEG preview, in float32: 15 ms for 1024² where Frame.to_uint8's
-    float64 path takes 44 ms (2-vCPU EPYC); the two differ by at most one level, below JPEG's loss."""
-    c = np.multiply(frame.rgba[..., :3], np.float32(255.0))
+    """uint8 RGBX over black for the JPEG preview (X: the opacity, not encoded), in float32 over
+    the whole contiguous RGBA: 5 ms for 1024² where the RGB slice took 11 ms and Frame.to_uint8's
+    float64 path 44 ms (2-vCPU EPYC); they differ from to_uint8 by at most one level, below JPEG's
+    loss. Colour of a premultiplied frame is >= 0, so only the top is clamped."""
+    c = np.multiply(frame.rgba, np.float32(255.0))
     c += np.float32(0.5)
-    np.clip(c, 0, 255, out=c)
+    np.minimum(c, np.float32(255.0), out=c)
     return c.astype(np.uint8)
 
 
