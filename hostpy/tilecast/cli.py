@@ -91,16 +91,13 @@ def _shading_arg(text):
     return out
 
 
-def cmd_render(args):
-    from .distributed import launched_size
-    if launched_size() > 1:             # started by mpiexec: each rank renders its brick (distributed.py)
-        from .distributed import cmd_render as distributed_render
-        return distributed_render(args)
-    from .camera import Camera
+def render_checks(args):
+    """What `render` checks before it reads the volume (also on every rank under MPI): the output
+    paths, save options, --tf against --auto-tf, the TF file, --crop / --clip; --no-probe applied.
+    Returns (output path, bits, background, TF or None, Region)."""
+    from .clip import Region
     from .frame import check_save_options
-    from .render import Renderer, check_sample_reach
     from .transfer import TransferFunction
-
     out = Path(args.output)
     check_output_path(out)
     bits = 16 if args.bits16 else 8
@@ -109,18 +106,29 @@ def cmd_render(args):
         raise RenderOptionError("--tf and --auto-tf exclude each other")
     if args.stats:
         check_output_path(args.stats)
-    vol = _load(args)
     tf = TransferFunction.from_json(args.tf) if args.tf else None
+    if args.no_probe:
+        from .variants import ENV_PROBE
+        os.environ[ENV_PROBE] = "0"
+    region = Region(args.crop, [(c[:3], c[3:]) for c in args.clip or ()])
+    return out, bits, background, tf, region
+
+
+def cmd_render(args):
+    from .distributed import launched_size
+    if launched_size() > 1:             # started by mpiexec: each rank renders its brick (distributed.py)
+        from .distributed import cmd_render as distributed_render
+        return distributed_render(args)
+    from .camera import Camera
+    from .render import Renderer, check_sample_reach
+
+    out, bits, background, tf, region = render_checks(args)
+    vol = _load(args)
     width, height = args.size
     zen, azi = args.view
     cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
                             fov=args.fov, target=args.target)
-    if args.no_probe:
-        from .variants import ENV_PROBE
-        os.environ[ENV_PROBE] = "0"
     check_sample_reach(vol.shape, vol.spacing, cam, args.step)    # before preprocessing, which may take minutes
-    from .clip import Region
-    region = Region(args.crop, [(c[:3], c[3:]) for c in args.clip or ()])      # checked before it, too
     renderer = Renderer(vol, k=args.k, subcube=args.subcube, step=args.step, ert=args.ert,
                         device=args.device, cache=not args.no_cache, verify_cache=args.verify_cache, blend=args.blend, progress=_progress(args),
                         block_size=args.block_size, lanes=args.lanes, tile_size=args.tile_size,

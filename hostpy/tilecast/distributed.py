@@ -605,13 +605,10 @@ def cmd_render(args):
     """`tilecast render` under an MPI launcher: the same options and output as the single-process
     command (cli.cmd_render), the volume read, indexed and rendered brick by brick."""
     import json
-    from pathlib import Path
-    from .atomic import atomic_write, check_output_path
+    from .atomic import atomic_write
     from .camera import Camera
-    from .cli import _shading_arg
-    from .frame import check_save_options
+    from .cli import _shading_arg, render_checks
     from .render import check_sample_reach
-    from .transfer import TransferFunction
 
     comm = world_comm()
     phase = _Phase(comm)
@@ -619,20 +616,7 @@ def cmd_render(args):
 
     def checks():
         # The option checks run on every rank, so a bad option fails everywhere before any reading.
-        out = Path(args.output)
-        check_output_path(out)
-        bits = 16 if args.bits16 else 8
-        _, background = check_save_options(out, args.background_color, args.alpha, bits)
-        if args.tf and args.auto_tf:
-            raise RenderOptionError("--tf and --auto-tf exclude each other")
-        if args.stats:
-            check_output_path(args.stats)
-        tf = TransferFunction.from_json(args.tf) if args.tf else None
-        if args.no_probe:
-            from .variants import ENV_PROBE
-            os.environ[ENV_PROBE] = "0"
-        from .clip import Region
-        Region(args.crop, [(c[:3], c[3:]) for c in args.clip or ()])
+        out, bits, background, tf, _ = render_checks(args)
         return out, bits, background, tf, _shading_arg(args.shading)
 
     out, bits, background, tf, shading = phase.run(checks)
