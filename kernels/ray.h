@@ -1,7 +1,8 @@
 #pragma once
 // Provides: the Ray (eye, direction, what the integrators accumulate, the counters of the current
 // phase) and the global sample grid: sample i sits at t = (i + jitter) * delta, jitter a per-pixel
-// hash in [0, 1) when built with JITTER (else 0); ceil/floor to sample indices, clamped.
+// hash in [0, 1) when built with JITTER (else 0); ceil/floor to sample indices, clamped; the ray's
+// interval inside a box (ray_box).
 
 #ifndef JITTER
 #define JITTER 0
@@ -41,6 +42,24 @@ inline int floor_clamped(float x, int lo, int hi)
     x = x < (float)lo ? (float)lo : (x > (float)hi ? (float)hi : x);
     int i = (int)x;
     return i - ((float)i > x ? 1 : 0);
+}
+
+// The ray's interval (t0, t1) inside the box [lo, hi] (voxel coordinates) by slabs; empty when
+// t1 < t0. Plain operators, as above.
+inline float2 ray_box(const Ray* r, float lx, float ly, float lz, float hx, float hy, float hz)
+{
+    float a0 = (lx - r->ox) * r->ix, a1 = (hx - r->ox) * r->ix;
+    float b0 = (ly - r->oy) * r->iy, b1 = (hy - r->oy) * r->iy;
+    float c0 = (lz - r->oz) * r->iz, c1 = (hz - r->oz) * r->iz;
+    float t0 = a0 < a1 ? a0 : a1, t1 = a0 < a1 ? a1 : a0;
+    float s0 = b0 < b1 ? b0 : b1, s1 = b0 < b1 ? b1 : b0;
+    t0 = t0 > s0 ? t0 : s0;
+    t1 = t1 < s1 ? t1 : s1;
+    s0 = c0 < c1 ? c0 : c1;
+    s1 = c0 < c1 ? c1 : c0;
+    t0 = t0 > s0 ? t0 : s0;
+    t1 = t1 < s1 ? t1 : s1;
+    return (float2)(t0, t1);
 }
 
 inline float safe_inverse(float d) { return 1.0f / (d < 0.0f ? (d > -1e-20f ? -1e-20f : d) : (d < 1e-20f ? 1e-20f : d)); }

@@ -105,17 +105,9 @@ void render(__constant FrameParams* fp,
                 r.best_g = 0.0f;
 
                 // The sampled box by slabs: the volume box [0, size-1], cut by the crop box (box_lo/hi).
-                float a0 = (fp->box_lo[0] - ox) * r.ix, a1 = (fp->box_hi[0] - ox) * r.ix;
-                float b0 = (fp->box_lo[1] - oy) * r.iy, b1 = (fp->box_hi[1] - oy) * r.iy;
-                float c0 = (fp->box_lo[2] - oz) * r.iz, c1 = (fp->box_hi[2] - oz) * r.iz;
-                float t0 = a0 < a1 ? a0 : a1, t1 = a0 < a1 ? a1 : a0;
-                float s0 = b0 < b1 ? b0 : b1, s1 = b0 < b1 ? b1 : b0;
-                t0 = t0 > s0 ? t0 : s0;
-                t1 = t1 < s1 ? t1 : s1;
-                s0 = c0 < c1 ? c0 : c1;
-                s1 = c0 < c1 ? c1 : c0;
-                t0 = t0 > s0 ? t0 : s0;
-                t1 = t1 < s1 ? t1 : s1;
+                const float2 box = ray_box(&r, fp->box_lo[0], fp->box_lo[1], fp->box_lo[2],
+                                           fp->box_hi[0], fp->box_hi[1], fp->box_hi[2]);
+                float t0 = box.x, t1 = box.y;
                 // Clipping planes: f(t) = a.(o + t d) + d0 >= 0 keeps t on one side of -f(0) / (a.d).
                 for (int j = 0; j < fp->n_planes; ++j) {
                     __constant const float* pl = fp->planes + 4 * j;

@@ -174,22 +174,13 @@ LANE_HELPER void cast_ray(Ray* r, int i_next, int i_last, int tile, __global con
         integrate_finish(r, SCENE_ARGS);
         return;
     }
-    const float ox = r->ox, oy = r->oy, oz = r->oz;
     // Within k: the tile's list, front to back.
     const int e0 = tile_offsets[tile], e1 = tile_offsets[tile + 1];
     for (int e = e0; e < e1 && !done; ++e) {
         __global const Block* b = blocks + tile_blocks[e];
-        float p0 = ((float)b->lo[0] - ox) * r->ix, p1 = ((float)b->hi[0] - ox) * r->ix;
-        float q0 = ((float)b->lo[1] - oy) * r->iy, q1 = ((float)b->hi[1] - oy) * r->iy;
-        float u0 = ((float)b->lo[2] - oz) * r->iz, u1 = ((float)b->hi[2] - oz) * r->iz;
-        float tb0 = p0 < p1 ? p0 : p1, tb1 = p0 < p1 ? p1 : p0;
-        float w0 = q0 < q1 ? q0 : q1, w1 = q0 < q1 ? q1 : q0;
-        tb0 = tb0 > w0 ? tb0 : w0;
-        tb1 = tb1 < w1 ? tb1 : w1;
-        w0 = u0 < u1 ? u0 : u1;
-        w1 = u0 < u1 ? u1 : u0;
-        tb0 = tb0 > w0 ? tb0 : w0;
-        tb1 = tb1 < w1 ? tb1 : w1;
+        const float2 tb = ray_box(r, (float)b->lo[0], (float)b->lo[1], (float)b->lo[2],
+                                  (float)b->hi[0], (float)b->hi[1], (float)b->hi[2]);
+        const float tb0 = tb.x, tb1 = tb.y;
         int ia = ceil_clamped(tb0 * inv_delta - JIT(r), i_next, SAMPLE_LIMIT);
         int ib = floor_clamped(tb1 * inv_delta - JIT(r), -1, i_last);
         if (tb1 < tb0 || ia > ib) {
