@@ -219,7 +219,9 @@ class Runtime:
         if prg is None:
             kdir = self.kernel_dir
             src = (kdir / source_name).read_text()
-            opts = [f"-I{kdir}", "-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in sorted(defines.items())]
+            # -w: PoCL's compiler prints its warning count on stderr (the 16-lane variant's AVX ABI
+            # notes on CPUs without AVX-512) in the middle of a command's output.
+            opts = [f"-I{kdir}", "-cl-std=CL1.2", "-w"] + [f"-D{k}={v}" for k, v in sorted(defines.items())]
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
