@@ -151,9 +151,7 @@ def cli_main(args):
     tmp = Path(tempfile.mkdtemp(prefix="tilecast-warm-cli-"))
     rows = []
     for volume in args.cli:
-        vol = tc.load(volume, cache=False)
-        nbytes = int(np.prod(vol.shape)) * vol.dtype.itemsize
-        del vol
+        nbytes = tc.load(volume, cache=False, range_pass=False).nbytes      # no pass over the data
         png, stats = tmp / "frame.png", tmp / "stats.json"
         cli_run(volume, png, stats, args.size, env)                 # fills the caches
         runs = []
