@@ -219,7 +219,6 @@ def compare_image(img, ref, tol, alternatives=None, cap=None):
     strict_ok = (err.max() <= tol) if cap is None else (np.quantile(err, 0.995) <= tol and err.max() <= cap)
     if strict_ok:
         return True, float(err.max()), ""
-    note = ""
     if alternatives is not None and cap is None:
         alts = alternatives()
         best = err
