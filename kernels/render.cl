@@ -74,7 +74,6 @@ void render(__constant FrameParams* fp,
             task_owner[task] = group;
             tasks_taken++;
         }
-        const float ox = fp->eye[0], oy = fp->eye[1], oz = fp->eye[2];
         const float delta = fp->delta, inv_delta = 1.0f / fp->delta, ert = fp->ert;
         uint comp_k = 0, trav_k = 0, comp_b = 0, trav_b = 0;
         const int2 range = tasks[task];
@@ -83,53 +82,9 @@ void render(__constant FrameParams* fp,
             const int px = (ft % fp->fine_x) * FINE + lid % FINE;
             const int py = (ft / fp->fine_x) * FINE + lid / FINE;
             if (px < fp->width && py < fp->height) {     // (no continue: every work-item meets the barrier below)
-                // Ray through the pixel centre, in voxel coordinates; t stays world distance.
-                float u = (2.0f * ((float)px + 0.5f) / (float)fp->width - 1.0f) * fp->tan_x;
-                float v = (1.0f - 2.0f * ((float)py + 0.5f) / (float)fp->height) * fp->tan_y;
-                float wx = fp->forward[0] + u * fp->right[0] + v * fp->up[0];
-                float wy = fp->forward[1] + u * fp->right[1] + v * fp->up[1];
-                float wz = fp->forward[2] + u * fp->right[2] + v * fp->up[2];
-                float inv_len = 1.0f / sqrt(wx * wx + wy * wy + wz * wz);
-                float dx = wx * inv_len * fp->inv_spacing[0];
-                float dy = wy * inv_len * fp->inv_spacing[1];
-                float dz = wz * inv_len * fp->inv_spacing[2];
                 Ray r;
-                r.ox = ox; r.oy = oy; r.oz = oz;
-                r.dx = dx; r.dy = dy; r.dz = dz;
-                r.ix = safe_inverse(dx); r.iy = safe_inverse(dy); r.iz = safe_inverse(dz);
-                r.cr = 0.0f; r.cg = 0.0f; r.cb = 0.0f; r.ca = 0.0f;
-                r.comp = 0; r.trav = 0;
-                r.jit = JITTER ? pixel_jitter(px, py, fp->jitter_seed) : 0.0f;
-                r.lx = -wx * inv_len; r.ly = -wy * inv_len; r.lz = -wz * inv_len;
-                r.best_d = BLEND == 1 ? -INFINITY : INFINITY;
-                r.best_g = 0.0f;
-
-                // The sampled box by slabs: the volume box [0, size-1], cut by the crop box (box_lo/hi).
-                const float2 box = ray_box(&r, fp->box_lo[0], fp->box_lo[1], fp->box_lo[2],
-                                           fp->box_hi[0], fp->box_hi[1], fp->box_hi[2]);
-                float t0 = box.x, t1 = box.y;
-                // Clipping planes: f(t) = a.(o + t d) + d0 >= 0 keeps t on one side of -f(0) / (a.d).
-                for (int j = 0; j < fp->n_planes; ++j) {
-                    __constant const float* pl = fp->planes + 4 * j;
-                    const float f0 = pl[0] * ox + pl[1] * oy + pl[2] * oz + pl[3];
-                    const float fd = pl[0] * dx + pl[1] * dy + pl[2] * dz;
-                    if (fd > 0.0f) {
-                        const float tc = -f0 / fd;
-                        t0 = t0 > tc ? t0 : tc;
-                    } else if (fd < 0.0f) {
-                        const float tc = -f0 / fd;
-                        t1 = t1 < tc ? t1 : tc;
-                    } else if (f0 < 0.0f) {
-                        t1 = -1.0f;     // parallel to the plane, on the removed side
-                    }
-                }
-                t0 = t0 > 0.0f ? t0 : 0.0f;
-                int i_next = ceil_clamped(t0 * inv_delta - JIT(&r), 0, SAMPLE_LIMIT);
-                int i_last = t1 >= t0 ? floor_clamped(t1 * inv_delta - JIT(&r), -1, SAMPLE_LIMIT) : -1;
-                r.first_i = i_next;
-                r.prev_i = i_next - 2;      // nothing known yet
-                r.prev_d = 0.0f;
-                r.prev_g = 0.0f;
+                int i_next, i_last;
+                pixel_ray(&r, px, py, fp, &i_next, &i_last);
                 // Within k (the tile's list), then beyond k through the subcube grid.
                 const int tile = (py >> LOG2_TILE) * fp->tiles_x + (px >> LOG2_TILE);
                 cast_ray(&r, i_next, i_last, tile, tile_offsets, tile_blocks, blocks, delta, inv_delta, ert,
