@@ -26,7 +26,7 @@ LANE_HELPER int integrate_constant(Ray* r, Acc* acc, float value, int ia, int ib
     __global const float* e = tf_entry(value, 0.0f, fp, table);
     for (int i = ia; i <= ib; ++i) {
         blend_entry(acc, e);
-        if (acc->ca >= ert)
+        if (ACC_OPAQUE(acc->tr, ert))
             return 1;
     }
     return 0;
@@ -61,17 +61,17 @@ LANE_HELPER int integrate_step(Ray* r, Acc* acc, LaneCells c, laneI last, uint i
     // bits instead of testing every lane measured 0.95x the Phase II time (bonsai 512^2 far).
     if (!SHADING && live == ALL_LANES) {
         // Every lane composites: straight-line, without a branch per lane, and one termination test
-        // at the end. The opacity chain runs first, alone (the colours only need its weights), then
-        // the colours. Opacity never decreases, so if the last lane leaves it below ert no earlier
-        // one reached it; if it does not, the loop below does the step lane by lane.
+        // at the end. The transmittance chain runs first, alone (the colours only need its weights),
+        // then the colours. Transmittance never increases, so if the last lane leaves the ray short
+        // of ert no earlier one reached it; if it does not, the loop below does the step lane by lane.
         LaneFloats w;
-        float ca = acc->ca;
+        float tr = acc->tr;
 #pragma unroll
         for (int n = 0; n < LANES; ++n) {
-            w.a[n] = 1.0f - ca;
-            ca += w.a[n] * table[entry.a[n] + 3];
+            w.a[n] = tr;
+            tr = tr * (1.0f - table[entry.a[n] + 3]);
         }
-        if (ca < ert) {
+        if (!ACC_OPAQUE(tr, ert)) {
 #pragma unroll
             for (int n = 0; n < LANES; ++n) {
                 __global const float* e = table + entry.a[n];
@@ -79,7 +79,7 @@ LANE_HELPER int integrate_step(Ray* r, Acc* acc, LaneCells c, laneI last, uint i
                 acc->cg += w.a[n] * e[1];
                 acc->cb += w.a[n] * e[2];
             }
-            acc->ca = ca;
+            acc->tr = tr;
             acc->comp += LANES;
             return 0;
         }
@@ -90,16 +90,16 @@ LANE_HELPER int integrate_step(Ray* r, Acc* acc, LaneCells c, laneI last, uint i
         todo &= todo - 1;
         __global const float* e = table + entry.a[n];
         if (SHADING) {
-            float w = 1.0f - acc->ca, s = spec.a[n] * e[3];
+            const float w = acc->tr, s = spec.a[n] * e[3];
             acc->cr += w * (e[0] * lit.a[n] + s);
             acc->cg += w * (e[1] * lit.a[n] + s);
             acc->cb += w * (e[2] * lit.a[n] + s);
-            acc->ca += w * e[3];
+            acc->tr = w * (1.0f - e[3]);
             acc->comp++;
         } else {
             blend_entry(acc, e);
         }
-        if (acc->ca >= ert) {
+        if (ACC_OPAQUE(acc->tr, ert)) {
             counted &= (2u << n) - 1u;
             acc->trav += LANE_COUNT(counted & ~live);
             return 1;
@@ -109,7 +109,7 @@ LANE_HELPER int integrate_step(Ray* r, Acc* acc, LaneCells c, laneI last, uint i
     return 0;
 }
 
-// The list walk's hooks: nothing to do before a block or where a list ends, nor when the ray ends.
+// The list walk's hooks: nothing to do before a block or where a list ends; the opacity at the end.
 LANE_HELPER int integrate_gap(Ray* r, int ia, int i_last, float delta, float ert, SCENE_PARAMS) { return 0; }
 LANE_HELPER int integrate_list_end(Ray* r, int i_last, float delta, float ert, SCENE_PARAMS) { return 0; }
-LANE_HELPER void integrate_finish(Ray* r, SCENE_PARAMS) {}
+LANE_HELPER void integrate_finish(Ray* r, SCENE_PARAMS) { acc_opacity(r); }

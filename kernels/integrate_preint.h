@@ -56,7 +56,7 @@ inline int pi_sample(Ray* r, Acc* acc, int i, float d, float g, float delta, flo
     xb = xb < 0.0f ? 0.0f : (xb > nd1 ? nd1 : xb);
     xg = xg < 0.0f ? 0.0f : (xg > ng1 ? ng1 : xg);
     blend_entry(acc, table + ((((int)xg) * fp->nd + (int)xf) * fp->nd + (int)xb) * 4);
-    return acc->ca >= ert;
+    return ACC_OPAQUE(acc->tr, ert);
 }
 
 // Before the walk leaps from sample i on: the segment into the leapt stretch still counts.
@@ -129,4 +129,4 @@ LANE_HELPER int integrate_list_end(Ray* r, int i_last, float delta, float ert, S
     return opaque;
 }
 
-LANE_HELPER void integrate_finish(Ray* r, SCENE_PARAMS) {}
+LANE_HELPER void integrate_finish(Ray* r, SCENE_PARAMS) { acc_opacity(r); }

@@ -19,7 +19,8 @@ typedef struct {
     float ox, oy, oz;        // eye, voxel coordinates
     float dx, dy, dz;        // direction per unit of t (world distance), voxel coordinates
     float ix, iy, iz;        // 1 / direction, finite
-    float cr, cg, cb, ca;    // accumulated colour (premultiplied) and opacity
+    float cr, cg, cb, ca;    // accumulated colour (premultiplied) and opacity (what the pixel gets)
+    float tr;                // transmittance 1 - opacity while front-to-back modes accumulate
     uint comp, trav;         // compositing and traversal steps of the current phase
     uint comp_k, trav_k;     // those of the list phase (within k), once it is over
     float jit;               // ray start offset in [0, 1) samples (JITTER)
@@ -95,7 +96,7 @@ inline void pixel_ray(Ray* r, int px, int py, __constant FrameParams* fp, int* i
     r->ox = ox; r->oy = oy; r->oz = oz;
     r->dx = dx; r->dy = dy; r->dz = dz;
     r->ix = safe_inverse(dx); r->iy = safe_inverse(dy); r->iz = safe_inverse(dz);
-    r->cr = 0.0f; r->cg = 0.0f; r->cb = 0.0f; r->ca = 0.0f;
+    r->cr = 0.0f; r->cg = 0.0f; r->cb = 0.0f; r->ca = 0.0f; r->tr = 1.0f;
     r->comp = 0; r->trav = 0;
     r->jit = JITTER ? pixel_jitter(px, py, fp->jitter_seed) : 0.0f;
     r->lx = -wx * inv_len; r->ly = -wy * inv_len; r->lz = -wz * inv_len;
