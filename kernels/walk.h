@@ -15,12 +15,29 @@
 //                                       before a list block, after a list that is not full, at the end
 #include "sample.h"
 
-// The subcube holding sample i (clamped into the grid) and the last sample, at most ib, before the
-// ray leaves its box through the nearest far face.
-// (Forced inline, as march_subcube: called once per subcube crossed, PoCL kept it out of line with
-// its outputs in memory.)
-LANE_HELPER int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_delta, __constant FrameParams* fp,
-                                  int* sx, int* sy, int* sz)
+// A walk's place in the subcube grid: the subcube (x, y, z) and the ray's t at its three far faces.
+typedef struct {
+    int x, y, z;
+    float tx, ty, tz;
+} GridCursor;
+
+// The ray's t at the far face of subcube column c along one axis (inverse direction inv, origin o).
+#define FAR_FACE_T(c, inv, o) (((float)(((inv) > 0.0f ? (c) + 1 : (c)) * SUBCUBE) - (o)) * (inv))
+
+// The last sample, at least lo - 1 and at most ib, before the ray leaves g's subcube.
+LANE_HELPER int cursor_last_sample(Ray* r, GridCursor* g, int lo, int ib, float inv_delta)
+{
+    float te = g->tx < g->ty ? g->tx : g->ty;
+    te = te < g->tz ? te : g->tz;
+    return floor_clamped(te * inv_delta - JIT(r), lo, ib);
+}
+
+// The subcube holding sample i (its position clamped into the grid), and its last sample, at least
+// i and at most ib.
+// (Forced inline, as march_subcube: called once per walk, PoCL kept it out of line with its outputs
+// in memory.)
+LANE_HELPER int cursor_locate(Ray* r, GridCursor* g, int i, int ib, float delta, float inv_delta,
+                              __constant FrameParams* fp)
 {
     const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
     float t = ((float)i + JIT(r)) * delta;
@@ -29,19 +46,42 @@ LANE_HELPER int subcube_of_sample(Ray* r, int i, int ib, float delta, float inv_
     py = py < 0.0f ? 0.0f : (py > my ? my : py);
     pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
     int x = (int)px >> LOG2_SUBCUBE, y = (int)py >> LOG2_SUBCUBE, z = (int)pz >> LOG2_SUBCUBE;
-    x = x > fp->grid[0] - 1 ? fp->grid[0] - 1 : x;
-    y = y > fp->grid[1] - 1 ? fp->grid[1] - 1 : y;
-    z = z > fp->grid[2] - 1 ? fp->grid[2] - 1 : z;
-    float hx = (float)((r->ix > 0.0f ? x + 1 : x) * SUBCUBE);
-    float hy = (float)((r->iy > 0.0f ? y + 1 : y) * SUBCUBE);
-    float hz = (float)((r->iz > 0.0f ? z + 1 : z) * SUBCUBE);
-    float tx = (hx - r->ox) * r->ix, ty = (hy - r->oy) * r->iy, tz = (hz - r->oz) * r->iz;
-    float te = tx < ty ? tx : ty;
-    te = te < tz ? te : tz;
-    *sx = x;
-    *sy = y;
-    *sz = z;
-    return floor_clamped(te * inv_delta - JIT(r), i, ib);
+    g->x = x > fp->grid[0] - 1 ? fp->grid[0] - 1 : x;
+    g->y = y > fp->grid[1] - 1 ? fp->grid[1] - 1 : y;
+    g->z = z > fp->grid[2] - 1 ? fp->grid[2] - 1 : z;
+    g->tx = FAR_FACE_T(g->x, r->ix, r->ox);
+    g->ty = FAR_FACE_T(g->y, r->iy, r->oy);
+    g->tz = FAR_FACE_T(g->z, r->iz, r->oz);
+    return cursor_last_sample(r, g, i, ib, inv_delta);
+}
+
+// The next subcube along the ray that holds samples from i on (a 3-D DDA step across the nearest far
+// face, again while a subcube holds no sample), and its last sample (at most ib). Where the step
+// would leave the grid, the sample's position decides, as at the start of a walk.
+LANE_HELPER int cursor_step(Ray* r, GridCursor* g, int i, int ib, float delta, float inv_delta,
+                            __constant FrameParams* fp)
+{
+    for (;;) {
+        if (g->tx <= g->ty && g->tx <= g->tz) {
+            g->x += r->ix > 0.0f ? 1 : -1;
+            if (g->x < 0 || g->x >= fp->grid[0])
+                return cursor_locate(r, g, i, ib, delta, inv_delta, fp);
+            g->tx = FAR_FACE_T(g->x, r->ix, r->ox);
+        } else if (g->ty <= g->tz) {
+            g->y += r->iy > 0.0f ? 1 : -1;
+            if (g->y < 0 || g->y >= fp->grid[1])
+                return cursor_locate(r, g, i, ib, delta, inv_delta, fp);
+            g->ty = FAR_FACE_T(g->y, r->iy, r->oy);
+        } else {
+            g->z += r->iz > 0.0f ? 1 : -1;
+            if (g->z < 0 || g->z >= fp->grid[2])
+                return cursor_locate(r, g, i, ib, delta, inv_delta, fp);
+            g->tz = FAR_FACE_T(g->z, r->iz, r->oz);
+        }
+        const int ie = cursor_last_sample(r, g, i - 1, ib, inv_delta);
+        if (ie >= i)
+            return ie;
+    }
 }
 
 // Samples ia..ib, all inside subcube (sx, sy, sz) up to rounding (a list block): no leap test (the
@@ -88,13 +128,15 @@ inline int walk_grid(Ray* r, int ia, int ib, float delta, float inv_delta, float
     acc_load(r, &acc);
     int opaque = 0;
     int i = ia;
-    // A subcube that the last step ran into and did not finish, and its last sample.
-    int known = 0, ksx = 0, ksy = 0, ksz = 0, kie = 0;
+    // The cursor's subcube holds sample i on to ie: found from the position at the start, then
+    // stepped to. known: the last step ran into the cursor's subcube and did not finish it.
+    GridCursor g;
+    int ie = cursor_locate(r, &g, i, ib, delta, inv_delta, fp), known = 1;
     while (i <= ib && !opaque) {
-        int sx = ksx, sy = ksy, sz = ksz, ie = kie;
         if (!known)
-            ie = subcube_of_sample(r, i, ib, delta, inv_delta, fp, &sx, &sy, &sz);
+            ie = cursor_step(r, &g, i, ib, delta, inv_delta, fp);
         known = 0;
+        const int sx = g.x, sy = g.y, sz = g.z;
         const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
         const ulong mask = subcube_mask[sub];
         if (integrate_leaps(r, &acc, sub, mask, i, ib, delta, ert, SCENE_ARGS, &opaque)) {
@@ -121,17 +163,14 @@ inline int walk_grid(Ray* r, int ia, int ib, float delta, float inv_delta, float
         laneI offset = 0, last = (laneI)ie;
         int n = ie - i + 1, next = ie + 1;
         while (INTEGRATE_RUN_ON && n < LANES && next <= ib) {
-            int tx, ty, tz;
-            const int te = subcube_of_sample(r, next, ib, delta, inv_delta, fp, &tx, &ty, &tz);
+            const int te = cursor_step(r, &g, next, ib, delta, inv_delta, fp);
+            const int tx = g.x, ty = g.y, tz = g.z;
             const int sub2 = (tz * fp->grid[1] + ty) * fp->grid[0] + tx;
             const ulong mask2 = subcube_mask[sub2];
             const int brick2 = mask2 != 0UL ? brick_of[sub2] : -1;
             // The walk goes on in this subcube unless the step takes all of it.
             known = 1;
-            ksx = tx;
-            ksy = ty;
-            ksz = tz;
-            kie = te;
+            ie = te;
             // (Plain comparisons: abs() is an out-of-line call on PoCL, once per subcube crossed here.)
             if (brick2 < 0 || brick2 - brick > STEP_BRICK_REACH || brick - brick2 > STEP_BRICK_REACH)
                 break;
