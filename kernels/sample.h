@@ -124,6 +124,15 @@ typedef struct {
 // the last brick; density_pairs reads elements there.
 #define GATHER_SAFE(brick, fp) (sizeof(DENSITY_T) > 1 || (brick) != (fp)->last_brick)
 
+// The two unsigned 16-bit halves of each lane's dword, low first: a pair of 16-bit values.
+LANE_HELPER CornerPairs unsigned_halves(laneI g)
+{
+    CornerPairs p;
+    p.lo = TO_LANEF(g & 0xffff);
+    p.hi = TO_LANEF((g >> 16) & 0xffff);
+    return p;
+}
+
 // Densities at vertex offsets o + row and o + row + 1 of a brick: one dword gather per pair where
 // there are gathers and gather_safe, element reads otherwise.
 LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, laneI o, int row, int gather_safe)
@@ -140,8 +149,7 @@ LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, laneI o, int 
                 p.lo = TO_LANEF((g << 16) >> 16);
                 p.hi = TO_LANEF(g >> 16);
             } else {
-                p.lo = TO_LANEF(g & 0xffff);
-                p.hi = TO_LANEF((g >> 16) & 0xffff);
+                p = unsigned_halves(g);
             }
         } else {
             laneI g = GATHER_DWORDS(D, o + row);
@@ -159,12 +167,8 @@ LANE_HELPER CornerPairs density_pairs(__global const DENSITY_T* D, laneI o, int 
 LANE_HELPER CornerPairs gradient_pairs(__global const GRAD_T* G, laneI o, int row)
 {
     CornerPairs p;
-    if (LANE_GATHERS) {
-        laneI g = GATHER_DWORDS(G, (o + row) * 2);
-        p.lo = TO_LANEF(g & 0xffff);
-        p.hi = TO_LANEF((g >> 16) & 0xffff);
-        return p;
-    }
+    if (LANE_GATHERS)
+        return unsigned_halves(GATHER_DWORDS(G, (o + row) * 2));
     p.lo = LANE_READS(G, o, row);
     p.hi = LANE_READS(G, o, row + 1);
     return p;
