@@ -55,12 +55,13 @@ def test_kernel_ab_tells_equal_kernels_from_changed_ones(tmp_path, monkeypatch):
     same, changed = tmp_path / "same", tmp_path / "changed"
     shutil.copytree(kernel_dir(), same)
     shutil.copytree(kernel_dir(), changed)
-    edited = 0                                  # early termination at half the opacity, wherever it is tested
+    edited = 0                                  # early termination at half the opacity (accumulate.h)
+    opaque_at = "(tr) <= 1.0f - (ert)"
     for src in sorted(changed.glob("*.[ch]*")):
         text = src.read_text()
-        edited += text.count("ca >= ert")
-        src.write_text(text.replace("ca >= ert", "ca >= 0.5f * ert"))
-    assert edited >= 1, "no 'ca >= ert' in the kernels: update this test's edit"
+        edited += text.count(opaque_at)
+        src.write_text(text.replace(opaque_at, "(tr) <= 1.0f - 0.5f * (ert)"))
+    assert edited >= 1, f"no {opaque_at!r} in the kernels: update this test's edit"
     vol = datasets.generated(24)
     cams = [tc.Camera.paper_view(vol, zenith=45, azimuth=a, distance="close", width=24, height=24) for a in (12, 102)]
     res = kernel_ab.compare([kernel_dir(), same, changed], vol, cams, rounds=2, k=4, device=device_spec())
