@@ -381,3 +381,27 @@ def test_modes_k_invariant(vol_name, subcube, tf_name, view, options):
         record_error(f"determinism: modes, k={k} vs k=0 (0 = bit-identical; tol {K_TOL:g})", diff,
                      f"{vol_name}-{'-'.join(options)}")
         assert diff <= K_TOL, f"{vol_name} {options}: k={k} vs k=0 differ by {diff:.3g}"
+
+
+def test_first_launch_is_kept_out_of_phase2():
+    """A kernel's first launch on a runtime goes first with no tasks (the runtime builds its
+    work-group function then), reported as kernel_setup_seconds; the frame that follows, and every
+    later frame, renders as if nothing had run before it, and only the first pays the set-up."""
+    import scenes
+    import tilecast as tc
+    from conftest import device_spec
+    from tilecast import clrt
+
+    rt = clrt.Runtime(device_spec())
+    vol = scenes.volume("shell")
+    tf = scenes.transfer_function(vol, "1d")
+    cam = scenes.camera(vol, "z45_a102_close", 61, 47)
+    first = tc.Renderer(vol, k=5, cache=False, device=rt).render(tf, cam)
+    again = tc.Renderer(vol, k=5, cache=False, device=rt).render(tf, cam)
+    assert first.stats["kernel_setup_seconds"] > 0.0
+    assert again.stats["kernel_setup_seconds"] == 0.0
+    assert np.array_equal(first.rgba, again.rgba), _first_difference(first.rgba, again.rgba)
+    for key in ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond", "tasks"):
+        assert first.stats[key] == again.stats[key], key
+    other = tc.Renderer(vol, k=5, cache=False, device=rt, shading=True).render(tf, cam)
+    assert other.stats["kernel_setup_seconds"] > 0.0        # another option set: another kernel

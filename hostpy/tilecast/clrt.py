@@ -206,6 +206,17 @@ class Runtime:
         if not (self.kernel_dir / "render.cl").exists():
             raise DeviceError(f"no render.cl in the kernels folder {self.kernel_dir}")
         self._programs = {}
+        self._launched = set()
+
+    def first_launch(self, source_name, name, defines):
+        """True the first time it is asked for this kernel and option set, then False: a CPU runtime
+        builds a kernel's work-group function at its first launch (PoCL: about a second with a cold
+        cache), which a caller that times launches keeps out of the timed one."""
+        key = (source_name, name, tuple(sorted(defines.items())))
+        if key in self._launched:
+            return False
+        self._launched.add(key)
+        return True
 
     def describe(self):
         d = self.device

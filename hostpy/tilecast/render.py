@@ -149,14 +149,17 @@ class Renderer:
     shading = property(lambda self: self.mode.shading_params)
     preintegrated = property(lambda self: self.mode.preintegrated)
 
-    def _kernel(self):
-        """The Phase II kernel built for this volume and the current blend/shading/jitter options."""
-        defines = {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
+    def _kernel_defines(self):
+        """The Phase II kernel's build constants for this volume and the current options."""
+        return {"SUBCUBE": self.index.subcube, "LOG2_SUBCUBE": int(np.log2(self.index.subcube)),
                    "DENSITY_T": _C_TYPES[str(self.index.dtype)], "GRAD_T": "ushort", "FINE": FINE,
                    **self.mode.defines, "JITTER": int(self.jitter is not None),
                    "LANES": self.lanes, "LOG2_TILE": self.tile_size.bit_length() - 1,
                    "SUBCUBE_RANGE_STRIDE": self.index.bono_levels[-1].shape[-1]}
-        return self.rt.kernel("render.cl", "render", defines)
+
+    def _kernel(self):
+        """The Phase II kernel built for this volume and the current blend/shading/jitter options."""
+        return self.rt.kernel("render.cl", "render", self._kernel_defines())
 
     def classification(self, tf):
         """Per-TF state (classes, masks, candidate blocks, classified table), kept for the last TF."""
@@ -217,9 +220,21 @@ class Renderer:
                 "task_owner": rt.to_device(owner, writable=True), "image": rt.empty(image.nbytes),
                 "counters": rt.empty(counters.nbytes)}
         kernel = self._kernel()
+        launch_args = [args[name] for name in RENDER_KERNEL_ARGS]
+        setup_seconds = 0.0
+        if rt.first_launch("render.cl", "render", self._kernel_defines()):
+            # Untimed: a launch whose groups find the task counter past the last task, so that the
+            # runtime's build at a kernel's first launch stays out of Phase II's time.
+            t_setup = time.perf_counter()
+            done = rt.to_device(np.array([len(tasks)], np.int32), writable=True)
+            launch_args[RENDER_KERNEL_ARGS.index("task_counter")] = done
+            kernel(rt.queue, (n_items,), (FINE * FINE,), *launch_args)
+            rt.finish()
+            launch_args[RENDER_KERNEL_ARGS.index("task_counter")] = args["task_counter"]
+            setup_seconds = time.perf_counter() - t_setup
         rt.finish()
         t_phase2 = time.perf_counter()
-        kernel(rt.queue, (n_items,), (FINE * FINE,), *(args[name] for name in RENDER_KERNEL_ARGS))
+        kernel(rt.queue, (n_items,), (FINE * FINE,), *launch_args)
         rt.finish()
         phase2_seconds = time.perf_counter() - t_phase2
         rt.read(args["image"], image)
@@ -227,6 +242,7 @@ class Renderer:
         rt.read(args["task_owner"], owner)
         stats = self._stats(counters, owner, lists, tasks, phase1_seconds, phase2_seconds,
                             t_phase1 - t_start)
+        stats["kernel_setup_seconds"] = setup_seconds
         stats["block_size"] = self.index.subcube << levels
         stats["lanes"] = self.lanes
         stats["tile_size"] = self.tile_size
