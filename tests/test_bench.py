@@ -1,8 +1,10 @@
 """`tilecast bench` end to end on a tiny generated volume: the JSON holds every run and peer it was
 asked for, what it ran on (device, CPU, variant), the report every table, and Table I tells a
-cached index from a fresh build; `--compare` puts two runs side by side or refuses."""
+cached index from a fresh build; `--compare` puts two runs side by side or refuses; kernel_ab and
+the gather bench."""
 import json
 
+import pytest
 
 from tilecast.bench import run
 
@@ -153,3 +155,19 @@ def test_warm_start_cli_times_warm_renders_of_a_cached_volume(tmp_path):
         assert 0 < r["frame"] < r["wall"] and abs(r["beyond_frame"] - (r["wall"] - r["frame"])) < 1e-9
         assert r["peak_rss"] > 20 * 2**20
     assert "| v.npy | 0 |" in (tmp_path / "out" / "warm-start-cli-t.md").read_text()
+
+
+def test_gather_bench_measures_both_gathers(tmp_path):
+    """bench.gathers: both kernels build and run on the CPU device, and the report carries a
+    positive time per instruction for 8-dword and 4-qword gathers (skipped without AVX2 gathers)."""
+    from conftest import device_spec
+    from tilecast.bench import gathers
+    from tilecast.variants import cpu_info
+
+    if not cpu_info()["avx2"]:
+        pytest.skip("the gather bench needs an AVX2 CPU")
+    res = gathers.measure(rounds=1, iters=2000, ghz=2.0, device=device_spec())
+    assert [(r["gather"], r["elements"]) for r in res["rows"]] == [("dwords", 8), ("qwords", 4)]
+    for r in res["rows"]:
+        assert r["ns_per_instruction"] > 0 and r["cycles_per_element"] == r["cycles_per_instruction"] / r["elements"]
+    assert "| dwords | 8 |" in gathers.markdown(res)
