@@ -24,6 +24,7 @@ import numpy as np
 
 from tilecast import clrt
 from tilecast.atomic import atomic_write
+from tilecast.bench.kernel_ab import cpu_ghz
 from tilecast.variants import cpu_info
 
 GATHERS_PER_ITERATION = 4
@@ -65,17 +66,6 @@ __kernel void qwords(__global const int* buf, __global int* out, int iters)
 }
 """
 KERNELS = {"dwords": 8, "qwords": 4}        # name -> elements per gather instruction
-
-
-def cpu_ghz():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("cpu MHz"):
-                    return float(line.split(":")[1]) / 1000.0
-    except (OSError, ValueError):
-        pass
-    return None
 
 
 def measure(rounds=5, iters=2_000_000, ghz=None, device=None):
