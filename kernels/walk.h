@@ -24,7 +24,7 @@ typedef struct {
 // The ray's t at the far face of subcube column c along one axis (inverse direction inv, origin o).
 #define FAR_FACE_T(c, inv, o) (((float)(((inv) > 0.0f ? (c) + 1 : (c)) * SUBCUBE) - (o)) * (inv))
 
-// The last sample, at least lo - 1 and at most ib, before the ray leaves g's subcube.
+// The last sample before the ray leaves g's subcube, clamped to [lo, ib].
 LANE_HELPER int cursor_last_sample(Ray* r, GridCursor* g, int lo, int ib, float inv_delta)
 {
     float te = g->tx < g->ty ? g->tx : g->ty;
@@ -34,8 +34,8 @@ LANE_HELPER int cursor_last_sample(Ray* r, GridCursor* g, int lo, int ib, float 
 
 // The subcube holding sample i (its position clamped into the grid), and its last sample, at least
 // i and at most ib.
-// (Forced inline, as march_subcube: called once per walk, PoCL kept it out of line with its outputs
-// in memory.)
+// (Forced inline, as march_subcube: called once per walk and where a step leaves the grid, PoCL kept
+// it out of line with its outputs in memory.)
 LANE_HELPER int cursor_locate(Ray* r, GridCursor* g, int i, int ib, float delta, float inv_delta,
                               __constant FrameParams* fp)
 {
