@@ -338,6 +338,14 @@ BAD = {
     "range_strings": ({"density_range": "0..1", "gradient_range": GR, "widgets": [BOX]}, ["density_range"]),
     "description_not_string": (dict(widgets_spec(BOX), description=3), ["description"]),
     "top_level_list": ([1, 2], ["JSON object"]),
+    # JSON integers beyond float64 (a 400-digit number) are refused by name, not an OverflowError
+    "range_bigint": ({"density_range": [0, 10 ** 400], "gradient_range": GR, "widgets": [BOX]},
+                     ["density_range", "lo < hi", "1000000"]),
+    "opacity_point_bigint": ({"density_range": DR, "gradient_range": GR, "opacity": [[10 ** 400, 0], [50, 1]]},
+                             ["opacity[0][0]", "finite number", "1000000"]),
+    "widget_opacity_bigint": (W(opacity=10 ** 400), ["widgets[0].opacity", "[0, 1]", "1000000"]),
+    "gaussian_cutoff_bigint": (widgets_spec({"type": "gaussian", "center": [1, 1], "width": [1, 1], "opacity": 1,
+                                             "cutoff": 10 ** 400}), ["widgets[0].cutoff", "1000000"]),
 }
 
 
@@ -352,6 +360,14 @@ def test_bad_specification(tmp_path, case):
     assert str(path) in msg, msg
     for needle in needles:
         assert needle in msg, (needle, msg)
+
+
+@pytest.mark.parametrize("case", sorted(c for c in BAD if c.endswith("_bigint")))
+def test_bad_specification_through_the_cli(tmp_path, capsys, case):
+    spec, needles = BAD[case]
+    path = write(tmp_path, spec)
+    err = cli_error(["histogram", tmp_path / "v.json", "--tf", path, "-o", tmp_path / "h.png"], capsys)
+    assert err.count("\n") == 1 and str(path) in err and all(n in err for n in needles), err
 
 
 def test_bad_table_files(tmp_path):

@@ -16,6 +16,7 @@ TransferFunctionError naming the file and the field (`widgets[2].opacity`, `colo
 from __future__ import annotations
 
 import math
+import reprlib
 from pathlib import Path
 
 import numpy as np
@@ -63,10 +64,29 @@ def _is_number(v):
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
+def _finite(v):
+    """v as a finite float, or None: not a number, NaN or infinite, or an integer beyond float64 (JSON
+    numbers have any number of digits)."""
+    if not _is_number(v):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _shown(v):
+    """v for a message: a 400-digit integer shortened so the message stays one readable line."""
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):g}"
+    return reprlib.repr(v) if isinstance(v, int) else repr(v)
+
+
 def _number(w, field, v, lo=None, hi=None, lo_open=False):
-    if not _is_number(v) or not math.isfinite(float(v)):
-        raise w.error(field, f"must be a finite number, got {v!r}")
-    v = float(v)
+    if (f := _finite(v)) is None:
+        raise w.error(field, f"must be a finite number, got {_shown(v)}")
+    v = f
     if lo is not None and (v < lo or (lo_open and v == lo)):
         raise w.error(field, f"must be {'>' if lo_open else '>='} {lo:g}, got {v:g}")
     if hi is not None and v > hi:
@@ -75,11 +95,11 @@ def _number(w, field, v, lo=None, hi=None, lo_open=False):
 
 
 def _unit(w, field, v):
-    if not _is_number(v) or not math.isfinite(float(v)):
-        raise w.error(field, f"must be a number in [0, 1], got {v!r}")
-    if not 0.0 <= float(v) <= 1.0:
-        raise w.error(field, f"value {float(v):g} outside [0, 1]")
-    return float(v)
+    if (f := _finite(v)) is None:
+        raise w.error(field, f"must be a number in [0, 1], got {_shown(v)}")
+    if not 0.0 <= f <= 1.0:
+        raise w.error(field, f"value {f:g} outside [0, 1]")
+    return f
 
 
 def _list(w, field, v, n=None, min_len=None):
@@ -103,13 +123,14 @@ def _interval(w, field, v):
 def _range(w, field, v):
     """density_range / gradient_range, with the message the CLI tests expect ("needs finite lo < hi")."""
     try:
-        lo, hi = (float(x) for x in v)
-        if isinstance(v, str) or any(not _is_number(x) for x in v):
+        a, b = v
+        if isinstance(v, str) or not (_is_number(a) and _is_number(b)):
             raise TypeError
     except (TypeError, ValueError):
         raise w.error(field, f"must be two numbers [lo, hi], got {v!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
-        raise w.error(field, f"needs finite lo < hi, got ({lo:g}, {hi:g})")
+    lo, hi = _finite(a), _finite(b)
+    if lo is None or hi is None or lo >= hi:
+        raise w.error(field, f"needs finite lo < hi, got ({_shown(a)}, {_shown(b)})")
     return lo, hi
 
 
