@@ -500,3 +500,29 @@ def test_hdf5_without_dataset_and_no_3d_one(tmp_path, capsys):
 def test_zarr_level_out_of_range(tmp_path, capsys):
     path = _ome_zarr(tmp_path / "p.zarr", phantom(), 2)
     assert "levels 0 to 1" in cli_error(capsys, tmp_path, path, "--level", "2")
+
+
+def _ds0(ms):
+    return ms[0]["datasets"][0]
+
+
+@pytest.mark.parametrize("mutate, words", [
+    (lambda ms: "x", ["multiscales must be a list", "'x'"]),
+    (lambda ms: [dict(ms[0], datasets=5)], ["multiscales[0].datasets must be a list", "5"]),
+    (lambda ms: _ds0(ms).update(coordinateTransformations={"a": 1}),
+     ["datasets[0].coordinateTransformations must be a list", "{'a': 1}"]),
+    (lambda ms: _ds0(ms)["coordinateTransformations"][0].update(scale=[1, 1]),
+     ["datasets[0].coordinateTransformations[0].scale must be 3 numbers", "[1, 1]"]),
+    (lambda ms: _ds0(ms)["coordinateTransformations"][0].update(scale="abc"),
+     ["datasets[0].coordinateTransformations[0].scale must be a list of numbers", "'abc'"]),
+    (lambda ms: [dict(ms[0], axes=3)], ["multiscales[0].axes must be a list", "3"]),
+], ids=["multiscales_str", "datasets_int", "transforms_dict", "scale_short", "scale_str", "axes_int"])
+def test_ome_zarr_malformed_multiscales(tmp_path, capsys, mutate, words):
+    zarr = pytest.importorskip("zarr")
+    path = _ome_zarr(tmp_path / "p.zarr", phantom(), 2)
+    g = zarr.open_group(str(path), mode="a")
+    ms = json.loads(json.dumps(g.attrs["multiscales"]))
+    changed = mutate(ms)
+    g.attrs["multiscales"] = ms if changed is None else changed
+    err = cli_error(capsys, tmp_path, path)
+    assert "p.zarr: OME-Zarr " in err and all(w in err for w in words), err

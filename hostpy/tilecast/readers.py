@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import math
 import re
+import reprlib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -542,7 +543,10 @@ def _read_zarr(path, level=None, **_):
     what = "Zarr array"
     if not hasattr(node, "shape"):           # a group: OME-Zarr multiscales, or its only 3-D array
         attrs = dict(node.attrs)
-        ms = (attrs.get("ome") or {}).get("multiscales") or attrs.get("multiscales")
+        ome = attrs.get("ome") or {}
+        if not isinstance(ome, dict):
+            raise VolumeFileError(f"{path}: OME-Zarr attribute 'ome' must be an object, got {reprlib.repr(ome)}")
+        ms = ome.get("multiscales") or attrs.get("multiscales")
         if ms:
             node, axes, scale, n_levels, level = _ome_level(path, node, ms, level)
             what = f"OME-Zarr level {level} of {n_levels}"
@@ -564,15 +568,24 @@ def _read_zarr(path, level=None, **_):
                 path.name[:-5] if path.name.lower().endswith(".zarr") else path.name, cacheable=False)
 
 
+def _ome_list(path, field, value, of=dict):
+    """An OME-Zarr metadata field that must be a list (of `of`), or VolumeFileError naming it."""
+    if not isinstance(value, list) or not all(isinstance(v, of) for v in value):
+        raise VolumeFileError(f"{path}: OME-Zarr {field} must be a list of {'objects' if of is dict else 'numbers'}, "
+                              f"got {reprlib.repr(value)}")
+    return value
+
+
 def _ome_level(path, group, multiscales, level):
-    m = multiscales[0]
-    datasets = m.get("datasets") or []
+    m = _ome_list(path, "multiscales", multiscales)[0]
+    datasets = _ome_list(path, "multiscales[0].datasets", m.get("datasets") or [])
     if not datasets:
         raise VolumeFileError(f"{path}: OME-Zarr multiscales lists no datasets")
     level = 0 if level is None else int(level)
     if not 0 <= level < len(datasets):
         raise VolumeFileError(f"{path}: --level {level}: the OME-Zarr multiscales has levels 0 to {len(datasets) - 1}")
-    axes = [a["name"] if isinstance(a, dict) else str(a) for a in m.get("axes", [])] or None
+    axes = [a.get("name") if isinstance(a, dict) else str(a)
+            for a in _ome_list(path, "multiscales[0].axes", m.get("axes", []), (dict, str))] or None
     ds = datasets[level]
     try:
         arr = group[ds["path"]]
@@ -584,9 +597,15 @@ def _ome_level(path, group, multiscales, level):
     if len(axes) != len(arr.shape):
         raise VolumeFileError(f"{path}: OME-Zarr axes {axes} do not match level {level}'s shape {arr.shape}")
     scale = np.ones(len(axes))
-    for t in (*ds.get("coordinateTransformations", []), *m.get("coordinateTransformations", [])):
-        if t.get("type") == "scale":
-            scale = scale * np.asarray(t["scale"], np.float64)
+    for where, owner in ((f"multiscales[0].datasets[{level}]", ds), ("multiscales[0]", m)):
+        field = f"{where}.coordinateTransformations"
+        for i, t in enumerate(_ome_list(path, field, owner.get("coordinateTransformations", []))):
+            if t.get("type") == "scale":
+                s = _ome_list(path, f"{field}[{i}].scale", t.get("scale"), (int, float))
+                if len(s) != len(axes) or any(isinstance(v, bool) for v in s):
+                    raise VolumeFileError(f"{path}: OME-Zarr {field}[{i}].scale must be {len(axes)} numbers "
+                                          f"(one per axis {axes}), got {reprlib.repr(s)}")
+                scale = scale * np.asarray(s, np.float64)
     pick = [axes.index(a) if a in axes else None for a in "zyx"]
     if None in pick:
         raise VolumeFileError(f"{path}: OME-Zarr axes {axes} lack one of z, y, x")
