@@ -526,3 +526,12 @@ def test_ome_zarr_malformed_multiscales(tmp_path, capsys, mutate, words):
     g.attrs["multiscales"] = ms if changed is None else changed
     err = cli_error(capsys, tmp_path, path)
     assert "p.zarr: OME-Zarr " in err and all(w in err for w in words), err
+
+
+@pytest.mark.parametrize("value, shown", [("abc", "['abc']"), ([1.0, 2.0], "[1.0, 2.0]")])
+def test_hdf5_bad_element_size_um(tmp_path, capsys, value, shown):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        f.create_dataset("v", data=phantom()).attrs["element_size_um"] = value
+    err = cli_error(capsys, tmp_path, tmp_path / "p.h5")
+    assert "p.h5:/v: attribute 'element_size_um'" in err and shown in err, err

@@ -678,7 +678,8 @@ def _read_hdf5(path, dataset=None, **_):
         raise VolumeFileError(f"{where}: HDF5 dataset of shape {shape}, not a 3-D volume (z, y, x)")
     spacing = (1.0, 1.0, 1.0)
     if "element_size_um" in obj.attrs:
-        spacing = check_spacing(list(np.asarray(obj.attrs["element_size_um"], np.float64).ravel()), where,
+        # ravel: [[z, y, x]] is accepted; check_spacing does the float conversion and names bad values
+        spacing = check_spacing(np.ravel(obj.attrs["element_size_um"]).tolist(), where,
                                 "attribute 'element_size_um'", VolumeFileError)
     src = SlabView(obj.shape, obj.dtype, _guarded(lambda z0, z1: obj[z0:z1], where), "h5py")
     src.file = f        # keeps the file open as long as the volume
