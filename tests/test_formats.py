@@ -535,3 +535,13 @@ def test_hdf5_bad_element_size_um(tmp_path, capsys, value, shown):
         f.create_dataset("v", data=phantom()).attrs["element_size_um"] = value
     err = cli_error(capsys, tmp_path, tmp_path / "p.h5")
     assert "p.h5:/v: attribute 'element_size_um'" in err and shown in err, err
+
+
+def test_nrrd_spacings_nan_on_some_axes_is_refused(tmp_path, capsys):
+    """NaN is NRRD's 'unknown': all three unknown reads as unit spacing, one of three is refused."""
+    nrrd = pytest.importorskip("nrrd")
+    nrrd.write(str(tmp_path / "all.nrrd"), phantom(), {"spacings": [np.nan] * 3}, index_order="C")
+    assert tc.load(tmp_path / "all.nrrd").spacing == (1.0, 1.0, 1.0)
+    nrrd.write(str(tmp_path / "one.nrrd"), phantom(), {"spacings": [np.nan, 1.0, 1.0]}, index_order="C")
+    err = cli_error(capsys, tmp_path, tmp_path / "one.nrrd")
+    assert "one.nrrd: NRRD field 'spacings' [nan, 1.0, 1.0]" in err and "some axes only" in err, err

@@ -496,8 +496,14 @@ def _nrrd_spacing_xyz(fields, path):
                           "space", OrientationWarning, stacklevel=2)
         return spacing
     if "spacings" in fields:
-        # NaN means "no spacing on this axis" in NRRD; treat it as unit spacing.
-        values = [1.0 if math.isnan(s) else s for s in _nrrd_numbers(fields, "spacings", "spacings", path, float)]
+        # NaN means "spacing not known" in NRRD: all three unknown is unit spacing (as with no field),
+        # but unit spacing beside real ones would stretch that axis by a guess, so that is refused.
+        values = _nrrd_numbers(fields, "spacings", "spacings", path, float)
+        if all(math.isnan(s) for s in values):
+            return [1.0, 1.0, 1.0]
+        if any(math.isnan(s) for s in values):
+            raise VolumeFileError(f"{path}: NRRD field 'spacings' {values} is NaN (unknown) on some axes only; "
+                                  "give all three spacings")
         return check_spacing(values, path, "NRRD field 'spacings'", VolumeFileError)
     return [1.0, 1.0, 1.0]
 
