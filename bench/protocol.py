@@ -6,6 +6,7 @@ import statistics
 import time
 
 from tilecast.camera import PAPER_AZIMUTHS, PAPER_ZENITHS, Camera
+from tilecast.errors import RenderOptionError
 
 VIEWS = [(z, a) for z in PAPER_ZENITHS for a in PAPER_AZIMUTHS]
 
@@ -17,6 +18,8 @@ def summarize(values):
 
 def measure_view(renderer, tf, volume, view, distance, size, repeats=3, warmup=1):
     """One (view, distance, size) at renderer.k: timings over repeats, counters of the last frame."""
+    if int(repeats) < 1:        # the medians and the last frame's counters need one timed frame
+        raise RenderOptionError(f"repeats must be at least 1, got {repeats!r}")
     cam = Camera.paper_view(volume, zenith=view[0], azimuth=view[1], distance=distance, width=size, height=size)
     for _ in range(warmup):
         renderer.render(tf, cam)

@@ -171,3 +171,10 @@ def test_gather_bench_measures_both_gathers(tmp_path):
     for r in res["rows"]:
         assert r["ns_per_instruction"] > 0 and r["cycles_per_element"] == r["cycles_per_instruction"] / r["elements"]
     assert "| dwords | 8 |" in gathers.markdown(res)
+
+
+def test_measure_view_refuses_zero_repeats():
+    from tilecast.bench.protocol import measure_view
+    from tilecast.errors import RenderOptionError
+    with pytest.raises(RenderOptionError, match="repeats"):
+        measure_view(None, None, None, (45, 12), "far", 16, repeats=0)
