@@ -13,29 +13,88 @@ import time
 from pathlib import Path
 
 from tilecast.atomic import atomic_write
-from tilecast.options import LANE_CHOICES
+from tilecast.camera import MAX_PIXELS
+from tilecast.errors import TilecastError
+from tilecast.options import LANE_CHOICES, MAX_K
 
 from .datasets import PAPER_DATASETS, data_dir, generated, load_dataset
 from .protocol import VIEWS, mean_over_views, measure_views
 from . import tables
 
 
+# Bounds of the numeric options, checked while parsing (before the device probe or any volume):
+# a screen side within the camera's pixel limit, a generated n^3 volume whose float32 build stays
+# a few GiB, and a compute-unit count PoCL can start threads for.
+MAX_SIZE = int(MAX_PIXELS ** 0.5)
+GENERATED_RANGE = (2, 1024)
+MAX_THREADS = 1024
+
+
+def integer(lo, hi=None):
+    """An argparse type: one integer in [lo, hi] (argparse's message names the option)."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < lo or (hi is not None and value > hi):
+            want = f"an integer from {lo} to {hi}" if hi is not None else f"an integer >= {lo}"
+            raise argparse.ArgumentTypeError(f"wants {want}, got {text!r}")
+        return value
+    return parse
+
+
+def integers(lo, hi=None, empty=False):
+    """An argparse type: a comma list of integers in [lo, hi] (empty allowed only if `empty`)."""
+    one = integer(lo, hi)
+
+    def parse(text):
+        parts = [t for t in text.split(",") if t.strip()]
+        if not parts and not empty:
+            raise argparse.ArgumentTypeError(f"wants a comma list of integers, got {text!r}")
+        try:
+            return [one(t) for t in parts]
+        except argparse.ArgumentTypeError as e:
+            raise argparse.ArgumentTypeError(f"{e} in {text!r}" if len(parts) > 1 else str(e)) from None
+    return parse
+
+
+def distance_list(text):
+    """An argparse type: a comma list of 'far', 'close' or positive finite distances (Camera.paper_view's)."""
+    parts = text.split(",")
+    for t in parts:
+        try:
+            ok = t in ("far", "close") or 0 < float(t) < float("inf")
+        except ValueError:
+            ok = False
+        if not ok:
+            raise argparse.ArgumentTypeError(
+                f"wants a comma list of far, close or positive numbers, got {t!r} in {text!r}")
+    return parts
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="tilecast bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="bonsai only, 512², k in {0, 70}, 1 repeat (a few minutes)")
     p.add_argument("--datasets", default=",".join(PAPER_DATASETS), help="comma list of ../shared/data names")
-    p.add_argument("--generated", default="", help="comma list of sizes n for generated n^3 volumes")
+    p.add_argument("--generated", type=integers(*GENERATED_RANGE, empty=True), default=[],
+                   help="comma list of sizes n for generated n^3 volumes")
     p.add_argument("--data", default=None, help="folder of NAME.json + NAME.raw.gz volumes")
-    p.add_argument("--sizes", default="512,1024", help="comma list of square screen sizes")
-    p.add_argument("--distances", default="far,close")
-    p.add_argument("--k", type=int, default=70, help="k of Tables II, IV, VI (default 70)")
-    p.add_argument("--sweep", default="", help="comma list of k for the k sweep, e.g. 0,10,20,...,100")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--sizes", type=integers(1, MAX_SIZE), default=[512, 1024],
+                   help="comma list of square screen sizes")
+    p.add_argument("--distances", type=distance_list, default=["far", "close"],
+                   help="comma list of far, close or distances")
+    p.add_argument("--k", type=integer(0, MAX_K), default=70, help="k of Tables II, IV, VI (default 70)")
+    p.add_argument("--sweep", type=integers(0, MAX_K, empty=True), default=[],
+                   help="comma list of k for the k sweep, e.g. 0,10,20,...,100")
+    p.add_argument("--repeats", type=integer(1), default=3)
     p.add_argument("--device", default=None)
-    p.add_argument("--scaling", default="", help="Table V: comma list of compute-unit counts, e.g. 1,2 "
+    p.add_argument("--scaling", type=integers(1, MAX_THREADS, empty=True), default=[],
+                   help="Table V: comma list of compute-unit counts, e.g. 1,2 "
                    "(each in its own process, POCL_MAX_PTHREAD_COUNT=n)")
     p.add_argument("--scaling-dataset", default=None, help="dataset of Table V (default: the first one)")
-    p.add_argument("--scaling-rounds", type=int, default=1, help="repeat the Table V sweep, order alternating")
+    p.add_argument("--scaling-rounds", type=integer(1), default=1,
+                   help="repeat the Table V sweep, order alternating")
     p.add_argument("--dense", action="store_true", help="the dense-throughput ceiling (bench/dense.py)")
     p.add_argument("--plots", action="store_true", help="PNG plots of the k sweep and Table V (bench/plots.py)")
     p.add_argument("--out", default="bench/results", help="output folder (JSON + Markdown)")
@@ -54,13 +113,13 @@ def parse_args(argv):
                         "in the same run")
     p.add_argument("--vtk-peer", action="store_true",
                    help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    return args
 
 
 def main(argv=None):
     """tilecast bench: bad input (a device that is not there, unreadable --compare files) is
     `tilecast bench: error: ...` and exit 2, as for the other commands."""
-    from tilecast.errors import TilecastError
     try:
         return _run(argv)
     except TilecastError as e:
@@ -77,7 +136,7 @@ def _run(argv):
         print(compare(*args.compare), end="")
         return 0
     if args.quick:
-        args.datasets, args.sizes, args.repeats, args.distances = "bonsai", "512", 1, "far"
+        args.datasets, args.sizes, args.repeats, args.distances = "bonsai", [512], 1, ["far"]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rt = tc.clrt.default_runtime(args.device)
@@ -97,9 +156,8 @@ def _run(argv):
             print(f"skipping {name}: no data folder (give --data)")
             continue
         volumes.append(load_dataset(name, folder))
-    volumes += [generated(int(n)) for n in filter(None, args.generated.split(","))]
-    sizes = [int(s) for s in args.sizes.split(",")]
-    distances = args.distances.split(",")
+    volumes += [generated(n) for n in args.generated]
+    sizes, distances = args.sizes, args.distances
     results = {"env": env, "datasets": []}
     for vol in volumes:
         renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=args.lanes, tile_size=args.tile_size)
@@ -145,7 +203,7 @@ def _run(argv):
                 print("skipping the VTK peer: vtk is not installed (pip install vtk)")
         if args.sweep:
             size = sizes[-1]
-            for k in [int(v) for v in args.sweep.split(",")]:
+            for k in args.sweep:
                 recs = measure_views(renderer, tf, vol, distances[0], size, k, repeats=args.repeats)
                 entry.setdefault("sweep", []).append({"size": size, "distance": distances[0], "k": k, "views": recs})
         results["datasets"].append(entry)
@@ -155,7 +213,7 @@ def _run(argv):
     if args.scaling:
         from .scaling import run_scaling
         name = args.scaling_dataset or (volumes[0].name if volumes else "bonsai")
-        results["scaling"] = run_scaling(name, [int(t) for t in args.scaling.split(",")], sizes, distances,
+        results["scaling"] = run_scaling(name, args.scaling, sizes, distances,
                                          args.k, args.repeats, device=args.device, data=args.data,
                                          rounds=args.scaling_rounds)
     stem = "quick" if args.quick else "bench"

@@ -178,3 +178,43 @@ def test_measure_view_refuses_zero_repeats():
     from tilecast.errors import RenderOptionError
     with pytest.raises(RenderOptionError, match="repeats"):
         measure_view(None, None, None, (45, 12), "far", 16, repeats=0)
+
+
+def _no_probe(monkeypatch):
+    """Make the device probe fail the test: option errors must come before it."""
+    import tilecast as tc
+
+    def probe(*_, **__):
+        raise AssertionError("the device was probed before the options were checked")
+    monkeypatch.setattr(tc.clrt, "default_runtime", probe)
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--quick", "--scaling", "0"], "--scaling"),
+    (["--generated", "16", "--sizes", "16", "--repeats", "0"], "--repeats"),
+    (["--sizes", "0"], "--sizes"),
+    (["--sizes", "99999999"], "--sizes"),
+    (["--sizes", ","], "--sizes"),
+    (["--k", "-1"], "--k"),
+    (["--k", "nan"], "--k"),
+    (["--sweep", "0,-3"], "--sweep"),
+    (["--generated", "1"], "--generated"),
+    (["--generated", "100000"], "--generated"),
+    (["--scaling", "1,5000"], "--scaling"),
+    (["--scaling-rounds", "0"], "--scaling-rounds"),
+    (["--distances", "nan"], "--distances"),
+    (["--distances", "0"], "--distances"),
+])
+def test_bench_refuses_bad_options_before_the_probe(tmp_path, monkeypatch, capsys, argv, option):
+    """Fuzzed options: exit 2 with argparse's one-line error naming the option and the value, before
+    the device probe, and no --out folder left behind."""
+    _no_probe(monkeypatch)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        run.main([*argv, "--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("tilecast bench: error:") and option in err, err
+    if "--quick" not in argv:
+        assert argv[-1].split(",")[-1] in err, err          # the value given
+    assert not out.exists()
