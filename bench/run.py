@@ -14,7 +14,8 @@ from pathlib import Path
 
 from tilecast.atomic import atomic_write
 from tilecast.camera import MAX_PIXELS
-from tilecast.errors import TilecastError
+from tilecast.errors import OutputFileError, TilecastError
+from tilecast.io import check_file
 from tilecast.options import LANE_CHOICES, MAX_K
 
 from .datasets import PAPER_DATASETS, data_dir, generated, load_dataset
@@ -114,6 +115,8 @@ def parse_args(argv):
     p.add_argument("--vtk-peer", action="store_true",
                    help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
     args = p.parse_args(argv)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        p.error(f"--out {args.out!r} exists and is not a folder")
     return args
 
 
@@ -138,7 +141,11 @@ def _run(argv):
     if args.quick:
         args.datasets, args.sizes, args.repeats, args.distances = "bonsai", [512], 1, ["far"]
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    folder = data_dir(args.data)
+    names = [n for n in args.datasets.split(",") if n]
+    if folder is not None:      # a missing dataset is refused before the device probe
+        for name in names:
+            check_file(folder / f"{name}.json", "dataset sidecar", named_by="--datasets")
     rt = tc.clrt.default_runtime(args.device)
     choice = variants.choose(rt, force=args.reprobe)
     env = {"device": rt.describe(), "cpu": variants.cpu_info(), "python": sys.version.split()[0],
@@ -149,15 +156,18 @@ def _run(argv):
     print(f"device: {env['device']}\ncpu: {env['cpu']}\n{variants.format_choice(choice)}")
     if args.lanes:
         print(f"lanes {args.lanes} from --lanes")
-    folder = data_dir(args.data)
     volumes = []
-    for name in filter(None, args.datasets.split(",")):
+    for name in names:
         if folder is None:
             print(f"skipping {name}: no data folder (give --data)")
             continue
         volumes.append(load_dataset(name, folder))
     volumes += [generated(n) for n in args.generated]
     sizes, distances = args.sizes, args.distances
+    try:                # only once the options, device and volumes are good: no empty folder on an error
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputFileError(f"--out {str(out)!r}: cannot make the folder: {e.strerror or e}") from None
     results = {"env": env, "datasets": []}
     for vol in volumes:
         renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True, lanes=args.lanes, tile_size=args.tile_size)

@@ -218,3 +218,15 @@ def test_bench_refuses_bad_options_before_the_probe(tmp_path, monkeypatch, capsy
     if "--quick" not in argv:
         assert argv[-1].split(",")[-1] in err, err          # the value given
     assert not out.exists()
+
+
+def test_bench_refuses_a_missing_dataset_and_an_out_file_before_the_probe(tmp_path, monkeypatch, capsys):
+    _no_probe(monkeypatch)
+    (tmp_path / "bonsai.json").write_text("{}")             # data_dir() takes a folder holding bonsai.json
+    out = tmp_path / "out"
+    assert run.main(["--data", str(tmp_path), "--datasets", "bonsai,nosuch", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nosuch.json" in err and "--datasets" in err and not out.exists(), err
+    with pytest.raises(SystemExit) as exc:
+        run.main(["--out", str(tmp_path / "bonsai.json")])
+    assert exc.value.code == 2 and "--out" in capsys.readouterr().err
