@@ -29,6 +29,7 @@ from . import tables
 MAX_SIZE = int(MAX_PIXELS ** 0.5)
 GENERATED_RANGE = (2, 1024)
 MAX_THREADS = 1024
+QUICK_SETS = ("datasets", "sizes", "distances", "repeats")     # what --quick fixes (bonsai, 512, far, 1)
 
 
 def integer(lo, hi=None):
@@ -76,19 +77,21 @@ def distance_list(text):
 
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="tilecast bench", description=__doc__)
-    p.add_argument("--quick", action="store_true", help="bonsai only, 512², k in {0, 70}, 1 repeat (a few minutes)")
-    p.add_argument("--datasets", default=",".join(PAPER_DATASETS), help="comma list of ../shared/data names")
+    p.add_argument("--quick", action="store_true",
+                   help="bonsai only, 512², far, k in {0, --k}, 1 repeat (a few minutes); a fixed case, so it "
+                        "refuses --datasets, --sizes, --distances and --repeats")
+    p.add_argument("--datasets", default=None, help="comma list of ../shared/data names (default: the paper's six)")
     p.add_argument("--generated", type=integers(*GENERATED_RANGE, empty=True), default=[],
                    help="comma list of sizes n for generated n^3 volumes")
     p.add_argument("--data", default=None, help="folder of NAME.json + NAME.raw.gz volumes")
-    p.add_argument("--sizes", type=integers(1, MAX_SIZE), default=[512, 1024],
-                   help="comma list of square screen sizes")
-    p.add_argument("--distances", type=distance_list, default=["far", "close"],
-                   help="comma list of far, close or distances")
+    p.add_argument("--sizes", type=integers(1, MAX_SIZE), default=None,
+                   help="comma list of square screen sizes (default 512,1024)")
+    p.add_argument("--distances", type=distance_list, default=None, help="comma list of far, close or distances "
+                   "(default far,close)")
     p.add_argument("--k", type=integer(0, MAX_K), default=70, help="k of Tables II, IV, VI (default 70)")
     p.add_argument("--sweep", type=integers(0, MAX_K, empty=True), default=[],
                    help="comma list of k for the k sweep, e.g. 0,10,20,...,100")
-    p.add_argument("--repeats", type=integer(1), default=3)
+    p.add_argument("--repeats", type=integer(1), default=None, help="frames per view (default 3)")
     p.add_argument("--device", default=None)
     p.add_argument("--scaling", type=integers(1, MAX_THREADS, empty=True), default=[],
                    help="Table V: comma list of compute-unit counts, e.g. 1,2 "
@@ -115,6 +118,15 @@ def parse_args(argv):
     p.add_argument("--vtk-peer", action="store_true",
                    help="also time VTK's vtkFixedPointVolumeRayCastMapper on the same views (pip install vtk)")
     args = p.parse_args(argv)
+    given = [f"--{key}" for key in QUICK_SETS if getattr(args, key) is not None]
+    if args.quick and given:
+        p.error(f"--quick is the fixed case bonsai, 512², far, 1 repeat: it cannot take {', '.join(given)} "
+                "(leave out --quick to choose them)")
+    defaults = (("bonsai", [512], ["far"], 1) if args.quick
+                else (",".join(PAPER_DATASETS), [512, 1024], ["far", "close"], 3))
+    for key, value in zip(QUICK_SETS, defaults):
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     if Path(args.out).exists() and not Path(args.out).is_dir():
         p.error(f"--out {args.out!r} exists and is not a folder")
     return args
@@ -138,8 +150,6 @@ def _run(argv):
         from .compare import compare
         print(compare(*args.compare), end="")
         return 0
-    if args.quick:
-        args.datasets, args.sizes, args.repeats, args.distances = "bonsai", [512], 1, ["far"]
     out = Path(args.out)
     folder = data_dir(args.data)
     names = [n for n in args.datasets.split(",") if n]

@@ -204,10 +204,14 @@ def _no_probe(monkeypatch):
     (["--scaling-rounds", "0"], "--scaling-rounds"),
     (["--distances", "nan"], "--distances"),
     (["--distances", "0"], "--distances"),
+    (["--quick", "--sizes", "1024"], "--sizes"),
+    (["--quick", "--repeats", "5"], "--repeats"),
+    (["--quick", "--datasets", "engine"], "--datasets"),
 ])
 def test_bench_refuses_bad_options_before_the_probe(tmp_path, monkeypatch, capsys, argv, option):
     """Fuzzed options: exit 2 with argparse's one-line error naming the option and the value, before
-    the device probe, and no --out folder left behind."""
+    the device probe, and no --out folder left behind. --quick is a fixed case, so it refuses the
+    options it fixes rather than ignoring them."""
     _no_probe(monkeypatch)
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as exc:
