@@ -197,8 +197,8 @@ def worker(args):
     renderer = tc.Renderer(vol, k=args.k, device=rt, cache=True)
     tf = tc.default_transfer_function(renderer.index)
     runs = []
-    for size in [int(s) for s in args.sizes.split(",")]:
-        for dist in args.distances.split(","):
+    for size in args.sizes:
+        for dist in args.distances:
             views = []
             for view in VIEWS:
                 cam = Camera.paper_view(vol, zenith=view[0], azimuth=view[1], distance=dist, width=size, height=size)
@@ -354,18 +354,21 @@ def markdown(result):
 
 
 def parse_args(argv):
+    from tilecast.options import MAX_K
+    from .run import MAX_SIZE, MAX_THREADS, distance_list, integer, integers
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.scaling", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", default="bonsai", help="a ../shared/data name, or shellsN for a generated N^3 volume")
     p.add_argument("--data", default=None)
-    p.add_argument("--threads", default=None,
+    p.add_argument("--threads", type=integers(1, MAX_THREADS), default=None,
                    help="comma list of compute-unit counts (default 1..os.cpu_count()); one integer with --worker")
-    p.add_argument("--sizes", default="512")
-    p.add_argument("--distances", default="far,close")
-    p.add_argument("--k", type=int, default=70)
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--warmup", type=int, default=1)
-    p.add_argument("--rounds", type=int, default=1, help="repeat the whole thread sweep, order alternating (noisy machines)")
+    p.add_argument("--sizes", type=integers(1, MAX_SIZE), default=[512])
+    p.add_argument("--distances", type=distance_list, default=["far", "close"])
+    p.add_argument("--k", type=integer(0, MAX_K), default=70)
+    p.add_argument("--repeats", type=integer(1), default=3)
+    p.add_argument("--warmup", type=integer(0), default=1)
+    p.add_argument("--rounds", type=integer(1), default=1,
+                   help="repeat the whole thread sweep, order alternating (noisy machines)")
     p.add_argument("--device", default=None, help="device spec as tilecast's --device (e.g. 'PoCL 3.1')")
     p.add_argument("--out", default=None, help="write the JSON here (default: print the Markdown only)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -376,14 +379,13 @@ def parse_args(argv):
 def main(argv=None):
     args = parse_args(argv)
     if args.worker:
-        args.threads = int(args.threads)
+        (args.threads,) = args.threads
         write_result(args.result, worker(args))
         return 0
-    threads = ([int(t) for t in args.threads.split(",")] if args.threads
-               else list(range(1, (os.cpu_count() or 1) + 1)))
+    threads = args.threads or list(range(1, (os.cpu_count() or 1) + 1))
     if max(threads) > (os.cpu_count() or 1):
         print(f"note: {max(threads)} threads on {os.cpu_count()} CPUs oversubscribes the machine", file=sys.stderr)
-    result = run_scaling(args.dataset, threads, [int(s) for s in args.sizes.split(",")], args.distances.split(","),
+    result = run_scaling(args.dataset, threads, args.sizes, args.distances,
                          args.k, args.repeats, args.warmup, args.device, args.data, rounds=args.rounds)
     if args.out:
         out = Path(args.out)

@@ -234,3 +234,13 @@ def test_bench_refuses_a_missing_dataset_and_an_out_file_before_the_probe(tmp_pa
     with pytest.raises(SystemExit) as exc:
         run.main(["--out", str(tmp_path / "bonsai.json")])
     assert exc.value.code == 2 and "--out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, option", [(["--threads", "0"], "--threads"), (["--threads", "1,-2"], "--threads"),
+                                          (["--rounds", "0"], "--rounds"), (["--warmup", "-1"], "--warmup")])
+def test_scaling_refuses_bad_counts_before_starting_a_worker(capsys, argv, option):
+    from tilecast.bench import scaling
+    with pytest.raises(SystemExit) as exc:
+        scaling.main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and option in err and argv[-1].split(",")[-1] in err, err
