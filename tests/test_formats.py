@@ -317,20 +317,36 @@ def test_nrrd_oblique_space_directions_warn(tmp_path):
     assert np.array_equal(np.asarray(vol.data), phantom()) and np.allclose(vol.spacing, SPACING)
 
 
-def test_vti(tmp_path, reference):
+def write_vti(path, spacing_xyz, direction=None):
     pytest.importorskip("vtk", reason="vtk is not installed (pip install 'tilecast[vtk]'); .vti untested")
     from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonDataModel import vtkImageData
     from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
     img = vtkImageData()
     img.SetDimensions(SHAPE[2], SHAPE[1], SHAPE[0])
-    img.SetSpacing(SPACING[::-1])
+    img.SetSpacing(spacing_xyz)
+    if direction is not None:
+        img.SetDirectionMatrix(direction)
     img.GetPointData().SetScalars(numpy_to_vtk(phantom().reshape(-1), deep=True))
     w = vtkXMLImageDataWriter()
-    w.SetFileName(str(tmp_path / "p.vti"))
+    w.SetFileName(str(path))
     w.SetInputData(img)
     assert w.Write() == 1
-    check_same(tc.load(tmp_path / "p.vti"), reference)
+    return path
+
+
+def test_vti(tmp_path, reference):
+    check_same(tc.load(write_vti(tmp_path / "p.vti", SPACING[::-1])), reference)
+
+
+@pytest.mark.parametrize("spacing, direction, words", [
+    ((float("nan"), 1, 1), None, ".vti Spacing must be 3 finite numbers, got 'nan 1 1'"),
+    ((1, 1, 1), (float("nan"), 0, 0, 0, 1, 0, 0, 0, 1), ".vti Direction must be 9 finite numbers, got 'nan 0 0"),
+], ids=["spacing_nan", "direction_nan"])
+def test_vti_nan_spacing_or_direction_is_refused(tmp_path, capsys, spacing, direction, words):
+    """VTK itself reads 'nan' as its default (unit spacing, identity) without a word."""
+    err = cli_error(capsys, tmp_path, write_vti(tmp_path / "n.vti", spacing, direction))
+    assert f"n.vti: {words}" in err, err
 
 
 def test_info_prints_format_reader_spacing_orientation(tmp_path, capsys):

@@ -689,6 +689,20 @@ def _read_hdf5(path, dataset=None, **_):
 
 # ---------------------------------------------------------------- VTK image data
 
+def _vti_numbers(path, element, name, count):
+    """The ImageData attribute `name` as `count` finite floats, None where it is absent."""
+    text = element.GetAttribute(name) if element is not None else None
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split()]
+    except ValueError:
+        values = []
+    if len(values) != count or not all(map(math.isfinite, values)):
+        raise VolumeFileError(f"{path}: .vti {name} must be {count} finite numbers, got {text!r}")
+    return values
+
+
 def _read_vti(path, **_):
     _need("vtk", path, "vtk")
     from vtkmodules.util.numpy_support import vtk_to_numpy
@@ -707,8 +721,13 @@ def _read_vti(path, **_):
     if scalars.GetNumberOfComponents() != 1:
         raise VolumeFileError(f"{path}: .vti scalars have {scalars.GetNumberOfComponents()} components; expected 1")
     nx, ny, nz = img.GetDimensions()
+    # VTK reads an unparsable Spacing or Direction ("nan 1 1") as its default, unit spacing or the
+    # identity, without a word; the attribute text it parsed is checked here instead.
+    element = reader.GetXMLParser().GetRootElement().FindNestedElementWithName("ImageData")
+    _vti_numbers(path, element, "Direction", 9)
+    spacing = _vti_numbers(path, element, "Spacing", 3)
     data = fit_dtype(vtk_to_numpy(scalars).reshape(nz, ny, nx).copy(), path)
-    spacing_xyz = check_spacing(list(img.GetSpacing()), path, ".vti Spacing", VolumeFileError)
+    spacing_xyz = check_spacing(spacing or list(img.GetSpacing()), path, ".vti Spacing", VolumeFileError)
     text = "VTK image axes: data[z, y, x], x fastest"
     if hasattr(img, "GetDirectionMatrix"):
         m = img.GetDirectionMatrix()
