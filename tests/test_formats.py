@@ -561,3 +561,14 @@ def test_nrrd_spacings_nan_on_some_axes_is_refused(tmp_path, capsys):
     nrrd.write(str(tmp_path / "one.nrrd"), phantom(), {"spacings": [np.nan, 1.0, 1.0]}, index_order="C")
     err = cli_error(capsys, tmp_path, tmp_path / "one.nrrd")
     assert "one.nrrd: NRRD field 'spacings' [nan, 1.0, 1.0]" in err and "some axes only" in err, err
+
+
+def test_metaimage_short_data_file(tmp_path, capsys):
+    sitk = pytest.importorskip("SimpleITK")
+    sitk.WriteImage(sitk.GetImageFromArray(phantom()), str(tmp_path / "s.mhd"))
+    raw = tmp_path / "s.raw"
+    raw.write_bytes(raw.read_bytes()[:-3])
+    err = cli_error(capsys, tmp_path, tmp_path / "s.mhd")
+    need = phantom().nbytes
+    assert f"s.raw: MetaImage data file holds {need - 3} bytes, fewer than the {need}" in err, err
+    assert "s.mhd" in err and "No such file" not in err and err.count("\n") == 1, err

@@ -492,7 +492,7 @@ def _read_metaimage(path, **_):
     check_file(path, "MetaImage file")
     cacheable = True
     if path.name.lower().endswith(".mhd"):
-        cacheable = _mhd_data_file(path)
+        cacheable = _mhd_data_file(path, sitk)
     try:
         img = sitk.ReadImage(str(path))
     except Exception as e:
@@ -509,9 +509,10 @@ def _read_metaimage(path, **_):
                 path.name[: -len(suffix_of(path))], cacheable=cacheable)
 
 
-def _mhd_data_file(path):
+def _mhd_data_file(path, sitk):
     """check_file the data file an .mhd header names (so the cache's identity covers it); False when
-    it names a list or pattern of files, which the identity then does not cover."""
+    it names a list or pattern of files, which the identity then does not cover. An uncompressed data
+    file shorter than the header's image is refused here: ITK would say 'No such file or directory'."""
     try:
         with open(path, "rb") as f:
             head = f.read(1 << 16).decode("latin-1")
@@ -525,7 +526,21 @@ def _mhd_data_file(path):
         return True
     if name.upper().startswith("LIST") or "%" in name or len(name.split()) > 1:
         return False
-    check_file(path.parent / name, "MetaImage data file", named_by=f"ElementDataFile in {path}")
+    data = path.parent / name
+    check_file(data, "MetaImage data file", named_by=f"ElementDataFile in {path}")
+    if not re.search(r"^\s*CompressedData\s*=\s*True\s*$", head, re.MULTILINE | re.IGNORECASE):
+        info = sitk.ImageFileReader()
+        info.SetFileName(str(path))
+        try:
+            info.ReadImageInformation()              # the header only; a bad one is reported by ReadImage
+        except Exception:
+            return True
+        pixel = sitk.Image([1] * info.GetDimension(), info.GetPixelID()).GetSizeOfPixelComponent()
+        need = math.prod(info.GetSize()) * pixel * info.GetNumberOfComponents()
+        if (have := data.stat().st_size) < need:
+            raise VolumeFileError(f"{data}: MetaImage data file holds {have} bytes, fewer than the {need} that "
+                                  f"DimSize {' x '.join(map(str, info.GetSize()))} of "
+                                  f"{sitk.GetPixelIDValueAsString(info.GetPixelID())} in {path} needs (truncated?)")
     return True
 
 
