@@ -11,8 +11,11 @@ PAPER_DATASETS = ("bonsai", "engine", "embryo", "lidc2_chest_ct", "mr_head", "to
 
 
 def data_dir(explicit=None):
-    """--data, else $TILECAST_DATA, else ../shared/data beside the source checkout; None if absent."""
-    for cand in (explicit, os.environ.get("TILECAST_DATA"), Path(__file__).resolve().parents[1].parent / "shared" / "data"):
+    """--data, else $TILECAST_DATA, else ../shared/data beside the source checkout; None if absent.
+    A given --data is taken as it is (its datasets are checked by name), never passed over."""
+    if explicit:
+        return Path(explicit)
+    for cand in (os.environ.get("TILECAST_DATA"), Path(__file__).resolve().parents[1].parent / "shared" / "data"):
         if cand and (Path(cand) / "bonsai.json").exists():
             return Path(cand)
     return None
@@ -21,6 +24,11 @@ def data_dir(explicit=None):
 def load_dataset(name, folder):
     import tilecast as tc
     return tc.load(Path(folder) / f"{name}.json")
+
+
+def is_generated_name(name):
+    """shellsN names a generated N^3 volume (bench.scaling's --dataset, Table V's workers)."""
+    return name.startswith("shells") and name[6:].isdigit()
 
 
 def generated(n):

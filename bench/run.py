@@ -14,11 +14,11 @@ from pathlib import Path
 
 from tilecast.atomic import atomic_write
 from tilecast.camera import MAX_PIXELS
-from tilecast.errors import OutputFileError, TilecastError
+from tilecast.errors import OutputFileError, RenderOptionError, TilecastError, VolumeFileError
 from tilecast.io import check_file
 from tilecast.options import LANE_CHOICES, MAX_K
 
-from .datasets import PAPER_DATASETS, data_dir, generated, load_dataset
+from .datasets import PAPER_DATASETS, data_dir, generated, is_generated_name, load_dataset
 from .protocol import VIEWS, mean_over_views, measure_views
 from . import tables
 
@@ -151,11 +151,24 @@ def _run(argv):
         print(compare(*args.compare), end="")
         return 0
     out = Path(args.out)
+    if args.data is not None and not Path(args.data).is_dir():
+        raise VolumeFileError(f"--data {args.data!r} is not a folder")
     folder = data_dir(args.data)
     names = [n for n in args.datasets.split(",") if n]
     if folder is not None:      # a missing dataset is refused before the device probe
         for name in names:
             check_file(folder / f"{name}.json", "dataset sidecar", named_by="--datasets")
+    if not ((folder and names) or args.generated or args.dense or args.scaling):
+        raise RenderOptionError(f"nothing to measure: no data folder for --datasets {args.datasets!r} "
+                                "(give --data) and no --generated" if names else
+                                "nothing to measure: give --datasets or --generated")
+    # Table V's dataset: --scaling-dataset, else the first volume measured here
+    scaling_name = args.scaling_dataset or (names[0] if folder and names else
+                                            f"shells{args.generated[0]}" if args.generated else "bonsai")
+    if args.scaling and not is_generated_name(scaling_name):
+        if folder is None:
+            raise VolumeFileError(f"--scaling-dataset {scaling_name!r}: no data folder (give --data)")
+        check_file(folder / f"{scaling_name}.json", "dataset sidecar", named_by="--scaling-dataset")
     rt = tc.clrt.default_runtime(args.device)
     choice = variants.choose(rt, force=args.reprobe)
     env = {"device": rt.describe(), "cpu": variants.cpu_info(), "python": sys.version.split()[0],
@@ -232,8 +245,7 @@ def _run(argv):
         results["dense"] = run_dense(None, args.device)      # in this process: same device, same compute units
     if args.scaling:
         from .scaling import run_scaling
-        name = args.scaling_dataset or (volumes[0].name if volumes else "bonsai")
-        results["scaling"] = run_scaling(name, args.scaling, sizes, distances,
+        results["scaling"] = run_scaling(scaling_name, args.scaling, sizes, distances,
                                          args.k, args.repeats, device=args.device, data=args.data,
                                          rounds=args.scaling_rounds)
     stem = "quick" if args.quick else "bench"

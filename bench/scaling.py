@@ -165,7 +165,7 @@ def write_result(path, obj):
 
 def load_volume(dataset, data=None):
     from . import datasets
-    if dataset.startswith("shells") and dataset[6:].isdigit():
+    if datasets.is_generated_name(dataset):
         gen = getattr(datasets, "generated", None) or getattr(datasets, "generated_sphere_shells")
         return gen(int(dataset[6:]))
     folder = datasets.data_dir(data)

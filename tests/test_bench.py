@@ -244,3 +244,19 @@ def test_scaling_refuses_bad_counts_before_starting_a_worker(capsys, argv, optio
         scaling.main(argv)
     err = capsys.readouterr().err
     assert exc.value.code == 2 and option in err and argv[-1].split(",")[-1] in err, err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--datasets", ""], "nothing to measure"),
+    (["--data", "{tmp}/nofolder", "--datasets", "bonsai"], "--data"),
+    (["--data", "{tmp}", "--datasets", "bonsai"], "bonsai.json"),           # not ../shared/data instead
+    (["--datasets", "", "--generated", "16", "--scaling", "1", "--scaling-dataset", "nosuch"], "--scaling-dataset"),
+])
+def test_bench_refuses_missing_inputs_before_the_probe(tmp_path, monkeypatch, capsys, argv, message):
+    """No volume to measure, a --data that is not a folder or lacks the dataset (it is never passed
+    over for ../shared/data), a Table V dataset that is not there: exit 2 before the probe, no --out."""
+    _no_probe(monkeypatch)
+    out = tmp_path / "out"
+    assert run.main([a.format(tmp=tmp_path) for a in argv] + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "tilecast bench: error:" in err and message in err and not out.exists(), err
