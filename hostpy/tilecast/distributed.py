@@ -530,12 +530,10 @@ def _global_histogram(dr):
     does, the gradient bins use the global largest step, and the counts are summed."""
     from types import SimpleNamespace
     from .preprocess import (GRADIENT_STEPS, HIST_BINS, _density_bins, _gradient_scale, _gradient_unit,
-                             _histogram_bins, gradient_magnitude)
+                             _histogram_bins, gradient_magnitude, histogram_density_range)
     from .volume import Volume
 
-    vmin, vmax = dr.value_range
-    if vmax <= vmin:
-        vmin, vmax = vmin - 0.5, vmax + 0.5
+    vmin, vmax = histogram_density_range(dr.value_range)
     dens_edges = np.linspace(vmin, vmax, HIST_BINS[0] + 1)
     probe = Volume(np.zeros((2, 2, 2), np.float32), dr.spacing, known_range=dr.value_range)
     unit = _gradient_unit(probe)

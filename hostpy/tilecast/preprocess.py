@@ -28,6 +28,7 @@ from .atomic import atomic_write
 from .errors import OutputFileError, RenderOptionError, VolumeDataError
 from .options import DEFAULT_SUBCUBE, SUBCUBE_SIZES
 from .slabs import read_rows, rows, rows_per_slab
+from .volume import check_subcube_count
 
 INDEX_FORMAT = 7          # bump when the layout of a cached index changes
 GRADIENT_STEPS = 65535    # gradient magnitudes are kept as uint16 multiples of the index's gradient_unit
@@ -389,6 +390,17 @@ def _remember(path, record, digest, value_range):
         pass  # an unusable cache dir only costs time
 
 
+def histogram_density_range(value_range):
+    """The 2-D histogram's density span: the value range, or around a constant volume's value half a
+    unit each way, and more for large values (2^-16 of the value) so that the span stays a span in
+    float32, the kernels' type."""
+    vmin, vmax = (float(v) for v in value_range)
+    if vmax <= vmin:
+        pad = max(0.5, abs(vmin) * 2.0 ** -16)
+        vmin, vmax = vmin - pad, vmax + pad
+    return vmin, vmax
+
+
 def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, progress=None, verify=False):
     """The index for volume, from the on-disk cache when a valid one exists.
 
@@ -406,6 +418,7 @@ def build_index(volume, subcube=DEFAULT_SUBCUBE, cache=True, cache_dir=None, pro
     if subcube not in SUBCUBE_SIZES:
         raise RenderOptionError(f"subcube size must be one of {', '.join(map(str, SUBCUBE_SIZES))} cells, "
                                 f"got {subcube!r}")
+    check_subcube_count(volume.shape, subcube, volume.name)
     if not cache:
         return _build(volume, subcube, progress)
     folder = Path(cache_dir or default_cache_dir())
@@ -658,9 +671,7 @@ def _build(volume, B, progress=None, slab_budget=None):
     grid = tuple(-(-(n - 1) // B) for n in data.shape)              # subcubes per axis (z, y, x)
     unit = _gradient_unit(volume)
 
-    vmin, vmax = volume.value_range
-    if vmax <= vmin:
-        vmin, vmax = vmin - 0.5, vmax + 0.5
+    vmin, vmax = histogram_density_range(volume.value_range)
     dens_edges = np.linspace(vmin, vmax, HIST_BINS[0] + 1)
     dens_lut = None
     if volume.dtype.kind in "ui":

@@ -4,10 +4,26 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import VolumeDataError
+from .options import SUBCUBE_SIZES
 from .slabs import cast, is_slab_source, slabs
 
 SUPPORTED_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16), np.dtype(np.float32))
 MAX_AXIS = np.iinfo(np.int32).max   # the kernels hold vertices per axis in int32
+MAX_SUBCUBES = np.iinfo(np.int32).max   # and a subcube's linear id and its brick id in int32
+
+
+def subcube_count(shape, subcube):
+    """Subcubes of `subcube` cells per side that cover a volume of `shape` vertices."""
+    return int(np.prod([-(-(int(n) - 1) // subcube) for n in shape], dtype=object))
+
+
+def check_subcube_count(shape, subcube, name):
+    """VolumeDataError unless the kernels can index the volume's subcubes (checked before any pass
+    over the data: the range pass alone over such a volume runs for hours)."""
+    n = subcube_count(shape, subcube)
+    if n > MAX_SUBCUBES:
+        raise VolumeDataError(f"{name}: shape_zyx {tuple(shape)} makes {n} subcubes of {subcube}^3 cells, more than "
+                              f"the {MAX_SUBCUBES} the kernels can index")
 # World sizes the camera and the kernels' float32 frame handle: on a 16^3 volume, spacing 1e-14 (a box
 # of 1.5e-13) made the camera refuse the view and 1e18 (1.5e19) lost samples; 1e7 * MAX_AXIS is 2e16.
 SPACING_BOUNDS = (1e-10, 1e7)
@@ -41,14 +57,22 @@ class Volume:
             raise VolumeDataError(
                 f"{name}: unsupported voxel dtype {data.dtype}; use one of "
                 + ", ".join(str(d) for d in SUPPORTED_DTYPES))
-        if not np.dtype(data.dtype).isnative:
-            native = np.dtype(data.dtype).newbyteorder("=")
-            data = data.astype(native) if isinstance(data, np.ndarray) else cast(data, native)
         if min(data.shape) < 2:
             raise VolumeDataError(f"{name}: every axis needs at least 2 voxels, got shape_zyx {data.shape}")
         if max(data.shape) > MAX_AXIS:
             raise VolumeDataError(f"{name}: every axis may hold at most {MAX_AXIS} voxels, got shape_zyx {data.shape}")
+        check_subcube_count(data.shape, max(SUBCUBE_SIZES), name)
+        if not np.dtype(data.dtype).isnative:
+            native = np.dtype(data.dtype).newbyteorder("=")
+            data = data.astype(native) if isinstance(data, np.ndarray) else cast(data, native)
         spacing = check_spacing(spacing, name)
+        if background is not None:
+            try:
+                background = float(background)
+            except (TypeError, ValueError):
+                raise VolumeDataError(f"{name}: background must be a number, got {background!r}") from None
+            if not np.isfinite(background):
+                raise VolumeDataError(f"{name}: background must be a finite number, got {background!r}")
         # known_range: (min, max) the caller vouches for (io.load's remembered range of an unchanged
         # file, checked finite when it was recorded), so the data is not read here.
         if known_range is not None:
@@ -66,7 +90,7 @@ class Volume:
         self.file_identity = None
         self.format = None
         self.value_range = None if lo is None else (lo, hi)
-        self.background = (None if lo is None else float(lo)) if background is None else float(background)
+        self.background = (None if lo is None else float(lo)) if background is None else background
 
     @property
     def shape(self):
