@@ -12,6 +12,9 @@ from .options import BLEND_NAMES
 from .preintegration import preintegrated_table
 
 DEFAULT_SHADING = {"ambient": 0.3, "diffuse": 0.7, "specular": 0.2, "shininess": 20.0}
+# The largest shading weight or exponent: the kernels shade in float32, where a shininess of 1e300
+# is infinite and made NaN pixels; weights up to this keep every colour finite.
+SHADING_MAX = 1e6
 
 
 @dataclass(frozen=True)
@@ -79,8 +82,8 @@ def _shading_params(shading):
         except (TypeError, ValueError):
             raise RenderOptionError(f"shading {key} must be a number, got {v!r}") from None
         low_ok = v > 0 if key == "shininess" else v >= 0
-        if not (np.isfinite(v) and low_ok):
-            raise RenderOptionError(f"shading {key} must be a number {'> 0' if key == 'shininess' else '>= 0'}, "
-                                    f"got {v!r}")
+        if not (np.isfinite(v) and low_ok and v <= SHADING_MAX):
+            interval = f"(0, {SHADING_MAX:g}]" if key == "shininess" else f"[0, {SHADING_MAX:g}]"
+            raise RenderOptionError(f"shading {key} must be a number in {interval}, got {v!r}")
         params[key] = v
     return params
