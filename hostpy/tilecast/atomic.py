@@ -20,14 +20,23 @@ _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"), (
 def check_output_path(path):
     """The path to write for output `path` (a link resolved to its target), or OutputFileError
     naming what is wrong; checked before any expensive work."""
-    path = Path(path)
-    target = Path(os.path.realpath(path)) if path.is_symlink() else path
-    parent = target.parent if str(target.parent) else Path(".")
+    text = os.fspath(path)
+    # pathlib drops a trailing "/" or "/.": "x.png/" would otherwise write the file x.png.
+    if not text or text.endswith((os.sep, os.sep + ".")) or text in (".", ".."):
+        raise OutputFileError(f"output {text!r} names a folder, not a file")
+    path = Path(text)
     try:
+        target = Path(os.path.realpath(path)) if path.is_symlink() else path
+        parent = target.parent if str(target.parent) else Path(".")
         parent_is_dir = parent.is_dir()
         st = os.stat(target) if os.path.lexists(target) else None
+        name_max = os.pathconf(parent, "PC_NAME_MAX") if parent_is_dir else None
     except OSError as e:
         raise OutputFileError(f"cannot check output {path}: {e.strerror}") from None
+    # The temporary file beside it adds a dot, eight random characters and ".tmp" to the name.
+    if name_max is not None and len(os.fsencode(target.name)) + 13 > name_max:
+        raise OutputFileError(f"output name {target.name[:40]}... is {len(os.fsencode(target.name))} bytes long; "
+                              f"at most {name_max - 13} fit in {parent}")
     if not parent_is_dir:
         raise OutputFileError(f"output folder {parent} of {path.name} does not exist")
     if st is not None:

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write, check_output_path
-from .errors import RenderOptionError, TilecastError
-from .options import BLEND_NAMES, DEFAULT_SUBCUBE, DEFAULT_TILE, LANE_CHOICES, LANES_CPU, SUBCUBE_SIZES, TILE_SIZES
+from .errors import OutputFileError, RenderOptionError, TilecastError
+from .options import BLEND_NAMES, DEFAULT_SUBCUBE, DEFAULT_TILE, LANE_CHOICES, LANES_CPU, MAX_K, SUBCUBE_SIZES, TILE_SIZES
 
 
 def _view(text):
@@ -97,16 +97,20 @@ def render_checks(args):
     Returns (output path, bits, background, TF or None, Region)."""
     from .clip import Region
     from .frame import check_save_options
+    from .io import files_read
     from .transfer import TransferFunction
+    check_output_path(args.output)
     out = Path(args.output)
-    check_output_path(out)
     bits = 16 if args.bits16 else 8
     _, background = check_save_options(out, args.background_color, args.alpha, bits)
     if args.tf and args.auto_tf:
         raise RenderOptionError("--tf and --auto-tf exclude each other")
     if args.stats:
         check_output_path(args.stats)
-    tf = TransferFunction.from_json(args.tf) if args.tf else None
+        check_outputs_apart([args.output, args.stats], [])
+    with files_read() as tf_files:
+        tf = TransferFunction.from_json(args.tf) if args.tf else None
+    check_outputs_apart([args.output, args.stats], [args.volume, *tf_files])
     if args.no_probe:
         from .variants import ENV_PROBE
         os.environ[ENV_PROBE] = "0"
@@ -120,10 +124,16 @@ def cmd_render(args):
         from .distributed import cmd_render as distributed_render
         return distributed_render(args)
     from .camera import Camera
-    from .render import Renderer, check_sample_reach
+    from .render import Renderer, check_frame_memory, check_sample_reach
+
+    from .io import files_read
 
     out, bits, background, tf, region = render_checks(args)
-    vol = _load(args)
+    # (k clamped: a k out of range gets the Renderer's own error)
+    check_frame_memory(args.size[0], args.size[1], min(max(args.k, 0), MAX_K), png=out.suffix.lower() == ".png")
+    with files_read() as volume_files:
+        vol = _load(args)
+    check_outputs_apart([args.output, args.stats], volume_files)
     width, height = args.size
     zen, azi = args.view
     cam = Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=width, height=height,
@@ -182,12 +192,35 @@ def cmd_info(args):
           f"  preprocessing {idx.preprocess_seconds:.2f} s" + (" (index loaded from cache)" if idx.from_cache else ""))
 
 
+def check_outputs_apart(outputs, inputs):
+    """OutputFileError where an output (None: not asked for) would overwrite an input file or another
+    output: compared after resolving links (and by inode where both exist)."""
+    outputs = [o for o in outputs if o]
+    seen = []
+    for o in outputs:
+        for other, role in [(i, "input") for i in inputs if i] + [(p, "output") for p in seen]:
+            if _same_file(o, other):
+                raise OutputFileError(f"output {o} is also {'the' if role == 'input' else 'another'} {role} "
+                                      f"{other}; choose another name")
+        seen.append(o)
+
+
+def _same_file(a, b):
+    a, b = str(a), str(b)
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
 def cmd_histogram(args):
     from .histplot import histogram_figure
     from .preprocess import build_index
 
+    check_output_path(args.output)
     out = Path(args.output)
-    check_output_path(out)
     if out.suffix.lower() != ".png":
         raise RenderOptionError(f"output {out} must be a .png file")
     if args.tf and args.no_tf:
@@ -199,7 +232,11 @@ def cmd_histogram(args):
     if args.tf:                                       # a bad TF fails before the volume is read
         from .transfer import TransferFunction
         TransferFunction.from_json(args.tf)
-    vol = _load(args)
+    from .io import files_read
+
+    with files_read() as volume_files:
+        vol = _load(args)
+    check_outputs_apart([args.output], [args.tf, *volume_files])
     idx = build_index(vol, subcube=args.subcube, cache=not args.no_cache, progress=_progress(args),
                       verify=args.verify_cache)
     tf = None if args.no_tf else _tf_for(args, idx)

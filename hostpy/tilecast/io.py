@@ -10,6 +10,7 @@ problem, so the CLI can print one line and exit 2 instead of a traceback from nu
 """
 from __future__ import annotations
 
+import contextlib
 import gzip
 import json
 import math
@@ -80,11 +81,29 @@ def load(path, background=None, mmap=None, cache=True, series=None, level=None, 
         # file-backed volume on this instead of hashing all its data again (preprocess.cache_key).
         volume.file_identity = tuple(dict.fromkeys(_opened.files))
     finally:
+        read = _opened.files
         _opened.files, _opened.cache, _opened.range_pass = previous
+        if previous[0] is not None:         # an enclosing files_read() sees them too
+            previous[0].extend(read)
     return volume
 
 
 _opened = threading.local()    # files.append(identity) of each file check_file passes while load runs
+
+
+@contextlib.contextmanager
+def files_read():
+    """A list that collects the resolved path of every file check_file passes inside the block (a
+    volume's files through load, a TF's JSON and table file through TransferFunction.from_json):
+    what an output must not overwrite."""
+    previous = getattr(_opened, "files", None)
+    _opened.files = []
+    paths = []
+    try:
+        yield paths
+    finally:
+        paths.extend(dict.fromkeys(identity[0] for identity in _opened.files))
+        _opened.files = previous
 
 
 def file_identity(path, st):

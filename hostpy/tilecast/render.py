@@ -37,11 +37,30 @@ def available_memory_bytes():
     return None
 
 
+# Peak memory per pixel of a frame, measured as the growth of the process's peak RSS from 1024² to
+# 3072² (`/usr/bin/time -f %M tilecast render`, a 16³ volume): 40 bytes rendering to .npy (the float
+# RGBA image on the device and on the host, Phase I's per-tile arrays), 49 more writing a PNG (the
+# composited and quantised copies). Rounded up.
+FRAME_BYTES_PER_PIXEL = 48
+PNG_BYTES_PER_PIXEL = 56
+
+
 def frame_memory_bytes(width, height, k):
-    """Host + device bytes a frame needs at least: the float RGBA image twice (device buffer and
-    host copy), the tile list offsets, and list entries at an eighth of the worst case k per tile."""
+    """Host + device bytes a frame needs: FRAME_BYTES_PER_PIXEL, and list entries at an eighth of
+    the worst case k per 2x2 tile."""
     tiles = -(-width // 2) * -(-height // 2)
-    return width * height * 32 + tiles * 4 + tiles * max(k, 1) * 4 // 8
+    return width * height * FRAME_BYTES_PER_PIXEL + tiles * max(k, 1) * 4 // 8
+
+
+def check_frame_memory(width, height, k, png=False):
+    """RenderOptionError when a frame of width x height (saved as a PNG: png) needs more memory than
+    is available."""
+    need = frame_memory_bytes(width, height, k) + (width * height * PNG_BYTES_PER_PIXEL if png else 0)
+    avail = available_memory_bytes()
+    if avail is not None and need > avail:
+        raise RenderOptionError(f"image {width}x{height} at k={k} needs about {need / 2**30:.1f} GiB"
+                                f"{' with its PNG' if png else ''} but only {avail / 2**30:.1f} GiB of memory "
+                                f"is available; render a smaller image")
 
 
 # The options Renderer.with_options changes on a built renderer.
@@ -182,10 +201,7 @@ class Renderer:
             raise TilecastError(f"render needs a Camera, got {type(camera).__name__}")
         check_sample_reach(self.index.shape, self.index.spacing, camera, self.step)
         w, h = camera.width, camera.height
-        need, avail = frame_memory_bytes(w, h, self.k), available_memory_bytes()
-        if avail is not None and need > avail:
-            raise RenderOptionError(f"image {w}x{h} at k={self.k} needs about {need / 2**30:.1f} GiB but only "
-                                    f"{avail / 2**30:.1f} GiB of memory is available; render a smaller image")
+        check_frame_memory(w, h, self.k)
         t_start = time.perf_counter()
         cls, tf_bufs = self.classification(tf)
         t_phase1 = time.perf_counter()
