@@ -155,3 +155,35 @@ def test_frame_larger_than_the_memory_is_refused_before_rendering(tmp_path, caps
     assert code == 0, cap.err
     code, cap = run_cli(["render", vol, "--size", "2048", "-o", tmp_path / "o.npy"], capsys)
     assert code == 2 and "needs about" in cap.err
+
+
+# -- options the camera and the clipping planes take -----------------------------------------------
+
+def test_zero_step_and_non_finite_view_are_named(tmp_path, capsys):
+    """--step 0 reported 'inf samples from the eye' after numpy's divide warning; --view inf gave
+    numpy warnings and a NaN eye."""
+    vol = _volume(tmp_path)
+    code, cap = run_cli(["render", vol, "--size", "8", "-o", tmp_path / "o.npy", "--step", "0"], capsys)
+    assert code == 2 and "step must be a positive number" in cap.err and "warning" not in cap.err, cap.err
+    with pytest.raises(SystemExit) as e:
+        run_cli(["render", vol, "--size", "8", "-o", tmp_path / "o.npy", "--view", "inf,0"], capsys)
+    assert e.value.code == 2 and "finite angles" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("scale", [1e300, 1e-320])
+def test_clip_normal_of_any_magnitude_is_its_direction(scale, tmp_path, capsys):
+    """A plane's normal (1e300, 1e300, 1e300) overflowed in its length and silently kept the whole
+    volume; a subnormal one was called zero. Both now cut as (1, 1, 1) does, pixel for pixel."""
+    from tilecast.clip import Region
+    (point, normal), = Region(None, [((4, 4, 4), (scale, scale, scale))]).planes
+    assert np.allclose(normal, np.full(3, 3 ** -0.5), rtol=0, atol=1e-15)
+    vol = _volume(tmp_path)
+    images = []
+    for n in (f"{scale:g},{scale:g},{scale:g}", "1,1,1"):
+        code, cap = run_cli(["render", vol, "--size", "16", "-o", tmp_path / "o.npy", "--no-cache",
+                             f"--clip=4,4,4,{n}"], capsys)
+        assert code == 0, cap.err
+        images.append(np.load(tmp_path / "o.npy"))
+    assert np.array_equal(images[0], images[1])
+    code, cap = run_cli(["render", vol, "--size", "16", "-o", tmp_path / "full.npy", "--no-cache"], capsys)
+    assert not np.array_equal(np.load(tmp_path / "full.npy"), images[1])      # the plane does cut

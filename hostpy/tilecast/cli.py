@@ -20,6 +20,8 @@ def _view(text):
         zen, azi = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--view wants ZENITH,AZIMUTH in degrees, got {text!r}") from None
+    if not (np.isfinite(zen) and np.isfinite(azi)):
+        raise argparse.ArgumentTypeError(f"--view wants finite angles, got {text!r}")
     return zen, azi
 
 

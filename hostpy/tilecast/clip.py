@@ -57,10 +57,13 @@ class Region:
         for j, plane in enumerate(clip):
             pn = _floats(f"clip plane {j}", plane, 6)
             point, normal = pn[:3], pn[3:]
-            length = float(np.linalg.norm(normal))
-            if not length > 0:
+            # Scaled by its largest component first: the length of (1e300, 1e300, 1e300) overflowed
+            # to inf and that of a subnormal normal underflowed to 0.
+            largest = float(np.abs(normal).max())
+            if not largest > 0:
                 raise RenderOptionError(f"clip plane {j}: the normal must not be zero, got {tuple(normal)}")
-            self.planes.append((point, normal / length))
+            normal = normal / largest
+            self.planes.append((point, normal / float(np.linalg.norm(normal))))
 
     @property
     def empty(self):

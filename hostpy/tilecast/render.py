@@ -395,6 +395,7 @@ def _check_int(name, v, lo, hi=None):
 def check_sample_reach(shape, spacing, camera, step):
     """Refuse a view whose farthest sample lies more steps from the eye than the kernel's float32
     sample index resolves (options.MAX_SAMPLE_INDEX): such a frame would hang or come out wrong."""
+    step = _check_positive("step", step)        # (the Renderer checks it too, after this is asked)
     sz, sy, sx = spacing
     corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float64)
     extent = (np.array(tuple(shape)[::-1]) - 1) * np.array([sx, sy, sz])
