@@ -346,6 +346,14 @@ BAD = {
     "widget_opacity_bigint": (W(opacity=10 ** 400), ["widgets[0].opacity", "[0, 1]", "1000000"]),
     "gaussian_cutoff_bigint": (widgets_spec({"type": "gaussian", "center": [1, 1], "width": [1, 1], "opacity": 1,
                                              "cutoff": 10 ** 400}), ["widgets[0].cutoff", "1000000"]),
+    # Ranges the kernels' float32 cannot hold or tell apart, and a ramp whose span overflows (it
+    # divided by inf: a fully transparent image with exit 0)
+    "range_beyond_float32": ({"density_range": [-1e308, 1e308], "gradient_range": GR, "widgets": [BOX]},
+                             ["density_range", "float32", "1e+308"]),
+    "range_below_float32": ({"density_range": [0, 1e-300], "gradient_range": GR, "widgets": [BOX]},
+                            ["density_range", "float32", "1e-300"]),
+    "gradient_ramp_overflow": ({"density_range": DR, "gradient_range": GR, "opacity": [[0, 0], [50, 1]],
+                                "gradient_ramp": [-1e308, 1e308]}, ["gradient_ramp", "span", "1e+308"]),
 }
 
 

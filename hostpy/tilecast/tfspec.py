@@ -117,6 +117,8 @@ def _interval(w, field, v):
     a, b = (_number(w, f"{field}[{i}]", x) for i, x in enumerate(_list(w, field, v, 2)))
     if not a < b:
         raise w.error(field, f"needs lo < hi, got [{a:g}, {b:g}]")
+    if not np.isfinite(b - a):          # [-1e308, 1e308]: the ramp divided by inf, all transparent
+        raise w.error(field, f"needs a span hi - lo that float64 holds, got [{a:g}, {b:g}]")
     return a, b
 
 
@@ -131,6 +133,13 @@ def _range(w, field, v):
     lo, hi = _finite(a), _finite(b)
     if lo is None or hi is None or lo >= hi:
         raise w.error(field, f"needs finite lo < hi, got ({_shown(a)}, {_shown(b)})")
+    # The kernels take lo and bins / (hi - lo) in float32: both ends must be float32 numbers it tells
+    # apart (1e308 overflowed, [0, 1e-300] had no span).
+    with np.errstate(over="ignore", under="ignore"):
+        lo32, hi32 = np.float32(lo), np.float32(hi)
+    if not (np.isfinite(lo32) and np.isfinite(hi32) and lo32 < hi32 and np.isfinite(np.float32(1.0) / (hi32 - lo32))):
+        raise w.error(field, f"needs finite lo < hi that float32 holds and tells apart (|value| below 3.4e38, "
+                             f"a span above about 1e-38), got ({_shown(a)}, {_shown(b)})")
     return lo, hi
 
 
