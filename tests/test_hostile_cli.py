@@ -187,3 +187,12 @@ def test_clip_normal_of_any_magnitude_is_its_direction(scale, tmp_path, capsys):
     assert np.array_equal(images[0], images[1])
     code, cap = run_cli(["render", vol, "--size", "16", "-o", tmp_path / "full.npy", "--no-cache"], capsys)
     assert not np.array_equal(np.load(tmp_path / "full.npy"), images[1])      # the plane does cut
+
+
+def test_empty_device_name_is_refused(tmp_path, capsys):
+    """--device '' silently took the default device (a slip, such as an unset shell variable)."""
+    vol = _volume(tmp_path)
+    for name in ("", "  "):
+        code, cap = run_cli(["render", vol, "--size", "8", "-o", tmp_path / "o.npy", "--device", name], capsys)
+        assert code == 2 and "is empty" in cap.err, cap.err
+    assert not (tmp_path / "o.npy").exists()

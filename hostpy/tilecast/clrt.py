@@ -162,6 +162,9 @@ def list_devices():
 def choose_device(spec=None):
     """spec: None (PYOPENCL_CTX, else the first PoCL CPU device), 'P:D' indices as pyopencl's
     PYOPENCL_CTX, or a substring of the platform version/name or device name."""
+    if spec is not None and not str(spec).strip():
+        # (An empty environment variable means the default; an empty --device is a slip.)
+        raise DeviceError(f"device {spec!r} is empty: name a device, or leave the option out for the default")
     spec = spec if spec is not None else os.environ.get("TILECAST_DEVICE") or os.environ.get("PYOPENCL_CTX")
     devices = list_devices()
     if not devices:
