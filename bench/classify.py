@@ -22,6 +22,8 @@ from tilecast.classification import Classification
 from tilecast.transfer import TRANSPARENT
 from tilecast.variants import cpu_info
 
+from .run import integer
+
 
 def direct_leaf_masks(index, tf):
     """Leaf bits of every brick by TransferFunction.classify on octree_nodes (the former pass)."""
@@ -38,7 +40,7 @@ def direct_leaf_masks(index, tf):
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.classify", description=__doc__.split("\n\n")[0])
     p.add_argument("volumes", nargs="+")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=integer(1), default=3)
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     rows = []

@@ -23,6 +23,8 @@ import tilecast as tc
 from tilecast.atomic import atomic_write
 from tilecast.variants import cpu_info
 
+from .run import MAX_SIZE, integer, view_angles
+
 
 def regions(ext):
     e = np.asarray(ext, np.float64)
@@ -37,16 +39,16 @@ def regions(ext):
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.clip", description=__doc__.split("\n\n")[0])
     p.add_argument("volume")
-    p.add_argument("--size", type=int, default=512)
-    p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--view", default="45,102")
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
+    p.add_argument("--rounds", type=integer(1), default=5)
+    p.add_argument("--view", type=view_angles, default=(45.0, 102.0))
     p.add_argument("--distance", default="far")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     vol = tc.load(args.volume)
     r = tc.Renderer(vol)
     tf = tc.default_transfer_function(r.index)
-    zen, azi = (float(v) for v in args.view.split(","))
+    zen, azi = args.view
     cam = tc.Camera.paper_view(vol, zenith=zen, azimuth=azi, distance=args.distance, width=args.size,
                                height=args.size)
     regs = regions(vol.extent_xyz)

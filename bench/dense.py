@@ -23,6 +23,7 @@ import statistics
 import sys
 from pathlib import Path
 
+from .run import GENERATED_RANGE, MAX_SIZE, MAX_THREADS, integer, integers, number
 from .scaling import Meter, run_worker, worker_runtime, write_result
 
 DEFAULTS = {"n": 64, "size": 512, "alpha": 0.002, "repeats": 5, "warmup": 1, "zenith": 45.0, "azimuth": 102.0,
@@ -216,18 +217,20 @@ def compare_lines(c):
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.dense", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--threads", default=None, help="comma list of compute-unit counts, one worker process each")
+    p.add_argument("--threads", type=integers(1, MAX_THREADS), default=None,
+                   help="comma list of compute-unit counts, one worker process each")
     p.add_argument("--device", default=None)
-    p.add_argument("--n", type=int, default=DEFAULTS["n"], help="volume side (default 64: fits in cache)")
-    p.add_argument("--size", type=int, default=DEFAULTS["size"])
-    p.add_argument("--alpha", type=float, default=DEFAULTS["alpha"])
-    p.add_argument("--repeats", type=int, default=DEFAULTS["repeats"])
-    p.add_argument("--warmup", type=int, default=DEFAULTS["warmup"])
+    p.add_argument("--n", type=integer(*GENERATED_RANGE), default=DEFAULTS["n"],
+                   help="volume side (default 64: fits in cache)")
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=DEFAULTS["size"])
+    p.add_argument("--alpha", type=number(0, 1, above=True), default=DEFAULTS["alpha"])
+    p.add_argument("--repeats", type=integer(1), default=DEFAULTS["repeats"])
+    p.add_argument("--warmup", type=integer(0), default=DEFAULTS["warmup"])
     p.add_argument("--compare", default=None,
                    help="';'-separated device specs to compare in one process, frames interleaved, e.g. 'PoCL 3.0;PoCL 3.1'")
-    p.add_argument("--rounds", type=int, default=5, help="rounds of --compare")
+    p.add_argument("--rounds", type=integer(1), default=5, help="rounds of --compare")
     p.add_argument("--dataset", default="bonsai", help="dataset --compare renders too (six far views; 'none' to skip)")
-    p.add_argument("--render-size", type=int, default=512)
+    p.add_argument("--render-size", type=integer(1, MAX_SIZE), default=512)
     p.add_argument("--out", default=None, help="write the JSON here")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--result", default=None, help=argparse.SUPPRESS)
@@ -242,13 +245,13 @@ def main(argv=None):
         ckw = dict(rounds=args.rounds, dataset=None if args.dataset == "none" else args.dataset,
                    render_size=args.render_size, **kw)
         if args.worker:
-            n = int(args.threads)
+            (n,) = args.threads
             for d in devices:
                 worker_runtime(d, n)  # checks the compute units of each
             write_result(args.result, compare(devices, **ckw))
             return 0
         res = []
-        for n in ([int(t) for t in args.threads.split(",")] if args.threads else [None]):
+        for n in (args.threads or [None]):
             if n is None:
                 c = compare(devices, **ckw)
             else:
@@ -258,13 +261,12 @@ def main(argv=None):
             print("\n".join(compare_lines(c)), flush=True)
             res.append(c)
     elif args.worker:
-        n = int(args.threads)
+        (n,) = args.threads
         rt = worker_runtime(args.device, n)
         write_result(args.result, probe(runtime=rt, **kw))
         return 0
     else:
-        threads = [int(t) for t in args.threads.split(",")] if args.threads else None
-        res = run_dense(threads, args.device, **kw)
+        res = run_dense(args.threads, args.device, **kw)
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

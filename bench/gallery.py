@@ -21,6 +21,7 @@ import numpy as np
 from tilecast.atomic import atomic_write
 
 from .datasets import data_dir
+from .run import integer, view_angles
 
 MAX_SIZE = 512
 
@@ -78,10 +79,11 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--data", default=None, help="folder of NAME.json volumes (default ../shared/data)")
-    p.add_argument("--size", type=int, default=384, help=f"render size in pixels, at most {MAX_SIZE} (default 384)")
+    p.add_argument("--size", type=integer(8, MAX_SIZE), default=384,
+                   help=f"render size in pixels, at most {MAX_SIZE} (default 384)")
     p.add_argument("--names", default="", help="comma list of dataset names (default: every NAME.json)")
     p.add_argument("--auto-tf", default="boundary", choices=("boundary", "ramp"), help="automatic TF method")
-    p.add_argument("--view", default="45,102", help="ZENITH,AZIMUTH (default 45,102)")
+    p.add_argument("--view", type=view_angles, default=(45.0, 102.0), help="ZENITH,AZIMUTH (default 45,102)")
     p.add_argument("--device", default=None)
     return p.parse_args(argv)
 
@@ -97,15 +99,12 @@ def main(argv=None):
     from tilecast.transfer import auto_transfer_function
 
     args = parse_args(argv)
-    if not 8 <= args.size <= MAX_SIZE:
-        print(f"gallery: --size must lie in [8, {MAX_SIZE}], got {args.size}", file=sys.stderr)
-        return 2
     folder = data_dir(args.data)
     if folder is None:
         print("gallery: no data folder (give --data or set TILECAST_DATA)", file=sys.stderr)
         return 2
     names = [n for n in args.names.split(",") if n] or sorted(p.stem for p in folder.glob("*.json"))
-    zen, azi = (float(v) for v in args.view.split(","))
+    zen, azi = args.view
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     renders, hists = [], []

@@ -25,6 +25,7 @@ import numpy as np
 from tilecast import clrt
 from tilecast.atomic import atomic_write
 from tilecast.bench.kernel_ab import cpu_ghz
+from tilecast.bench.run import integer, number
 from tilecast.variants import cpu_info
 
 GATHERS_PER_ITERATION = 4
@@ -117,14 +118,12 @@ def markdown(res):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--iters", type=int, default=2_000_000)
-    p.add_argument("--ghz", type=float, default=None, help="CPU clock (default: /proc/cpuinfo)")
+    p.add_argument("--rounds", type=integer(1), default=5)
+    p.add_argument("--iters", type=integer(1, np.iinfo(np.int32).max), default=2_000_000)
+    p.add_argument("--ghz", type=number(0, above=True), default=None, help="CPU clock (default: /proc/cpuinfo)")
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None, help="folder for gathers.json and gathers.md")
     a = p.parse_args(argv)
-    if a.rounds < 1 or a.iters < 1:
-        p.error("--rounds and --iters must be at least 1")
     res = measure(a.rounds, a.iters, a.ghz, a.device)
     md = markdown(res)
     sys.stdout.write(md)

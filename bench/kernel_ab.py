@@ -26,6 +26,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from tilecast.options import LANE_CHOICES, MAX_K
+
+from .run import MAX_SIZE, MAX_THREADS, integer, number
+
 COUNTER_KEYS = ("compositions_k", "traversal_k", "compositions_beyond", "traversal_beyond")
 
 # Run by a tree: version on that checkout's code; only API that older checkouts have too.
@@ -179,20 +183,21 @@ def main(argv=None):
     p.add_argument("kernels", nargs="+", help="kernels folders or tree:DIR checkouts; the first is the baseline")
     p.add_argument("--dataset", default="bonsai", help="a dataset of --data (default bonsai)")
     p.add_argument("--data", help="folder of NAME.json volumes (default as tilecast bench)")
-    p.add_argument("--size", type=int, default=512)
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
     p.add_argument("--distance", choices=("far", "close"), default="far")
-    p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--k", type=int, default=70)
-    p.add_argument("--threads", type=int, help="POCL_MAX_PTHREAD_COUNT for this run (default: the CPUs)")
-    p.add_argument("--ghz", type=float, help="CPU clock for cycles per step (default: /proc/cpuinfo)")
+    p.add_argument("--rounds", type=integer(1), default=5)
+    p.add_argument("--k", type=integer(0, MAX_K), default=70)
+    p.add_argument("--threads", type=integer(1, MAX_THREADS),
+                   help="POCL_MAX_PTHREAD_COUNT for this run (default: the CPUs)")
+    p.add_argument("--ghz", type=number(0, above=True),
+                   help="CPU clock for cycles per step (default: /proc/cpuinfo)")
     p.add_argument("--device")
-    p.add_argument("--lanes", type=int, help="the same lanes for every version (default: each one's own choice)")
+    p.add_argument("--lanes", type=int, choices=LANE_CHOICES,
+                   help="the same lanes for every version (default: each one's own choice)")
     p.add_argument("--json", help="write the result here as well")
     a = p.parse_args(argv)
     if len(a.kernels) < 2:
         p.error("give at least two kernels folders")
-    if a.rounds < 1:
-        p.error(f"--rounds must be at least 1, got {a.rounds}")
     for v in a.kernels:
         folder = Path(v[5:]) / "kernels" if v.startswith("tree:") else Path(v)
         if not (folder / "render.cl").is_file():

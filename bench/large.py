@@ -22,6 +22,8 @@ from pathlib import Path
 import tilecast as tc
 from tilecast.atomic import atomic_write
 from tilecast.bench.protocol import VIEWS, measure_views, mean_over_views
+from tilecast.bench.run import MAX_SIZE, integer
+from tilecast.options import MAX_K
 from tilecast.render import Renderer
 from tilecast.transfer import auto_transfer_function
 
@@ -85,9 +87,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.large", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("volume")
-    p.add_argument("--size", type=int, default=1024)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--k", type=int, default=70)
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=1024)
+    p.add_argument("--repeats", type=integer(1), default=2)
+    p.add_argument("--k", type=integer(0, MAX_K), default=70)
     p.add_argument("--out", default=".", help="folder for large-<name>.json and .md")
     p.add_argument("-q", "--quiet", action="store_true")
     args = p.parse_args(argv)

@@ -11,6 +11,9 @@ from pathlib import Path
 
 from tilecast.atomic import atomic_write
 
+from .protocol import VIEWS
+from .run import MAX_SIZE, integer
+
 MODES = {
     "plain": {},
     "mip": {"blend": "mip"},
@@ -24,14 +27,13 @@ MODES = {
 def main(argv=None):
     import tilecast as tc
     from .datasets import data_dir, load_dataset
-    from .protocol import VIEWS
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.modes", description=__doc__)
     p.add_argument("--dataset", default="bonsai")
     p.add_argument("--data", default=None)
-    p.add_argument("--size", type=int, default=512)
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
     p.add_argument("--distance", default="far")
-    p.add_argument("--views", type=int, default=2, help="how many of the six paper views")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--views", type=integer(1, len(VIEWS)), default=2, help="how many of the six paper views")
+    p.add_argument("--repeats", type=integer(1), default=3)
     p.add_argument("--out", default="bench/results")
     args = p.parse_args(argv)
     folder = data_dir(args.data)

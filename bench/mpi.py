@@ -30,6 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from tilecast.options import LANE_CHOICES, MAX_K
+
+from .run import MAX_SIZE, MAX_THREADS, integer, integers
+
 VIEWS = (("far", 45.0, 102.0), ("close", 45.0, 102.0), ("far", 75.0, 12.0))
 
 
@@ -107,11 +111,11 @@ def main(argv=None):
     p.add_argument("--datasets", default="bonsai,rmi")
     p.add_argument("--rmi", default="/tmp/rmi/rmi_1024x1024x1024.json",
                    help="the RMI-like volume (python -m tilecast.bench.rmi --shape 1024,1024,1024 --out DIR)")
-    p.add_argument("--sizes", default="512,1024")
-    p.add_argument("--ranks", default="1,2")
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--k", type=int, default=70)
-    p.add_argument("--lanes", type=int, default=8)
+    p.add_argument("--sizes", type=integers(1, MAX_SIZE), default=[512, 1024])
+    p.add_argument("--ranks", type=integers(1, MAX_THREADS), default=[1, 2])
+    p.add_argument("--rounds", type=integer(1), default=3)
+    p.add_argument("--k", type=integer(0, MAX_K), default=70)
+    p.add_argument("--lanes", type=int, choices=LANE_CHOICES, default=8)
     p.add_argument("--out", default="docs/bench/mpi")
     p.add_argument("--model", action="store_true",
                    help="after the runs, (re)compute the model from OUT.json and the RMI bricks' 1-rank cache")
@@ -126,8 +130,7 @@ def main(argv=None):
     cores = os.cpu_count() or 1
     folder = Path(tempfile.mkdtemp(prefix="tilecast-bench-mpi-"))      # removed at the end
     cache = Path(os.environ.get("TILECAST_BENCH_MPI_CACHE", folder / "cache"))
-    ranks = [int(v) for v in args.ranks.split(",")]
-    sizes = [int(v) for v in args.sizes.split(",")]
+    ranks, sizes = args.ranks, args.sizes
     result = {"command": "python -m tilecast.bench.mpi " + " ".join(argv if argv is not None else sys.argv[1:]),
               "cpu": _cpu(), "cores": cores, "rounds": args.rounds, "k": args.k, "lanes": args.lanes,
               "datasets": {}}

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .run import integer, number, shape_zyx
+
 KINDS = ("raw", "zarr", "hdf5")
 READ_BYTES = 1 << 20
 CHUNKS = (16, 256, 256)
@@ -124,15 +126,15 @@ def _cpu():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--probe", nargs=3, metavar=("TARGET", "WARM", "BUDGET"), help=argparse.SUPPRESS)
-    ap.add_argument("--shape", default="1024,256,256")
-    ap.add_argument("--budget-mib", type=float, default=8)
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--shape", type=shape_zyx(2), default=(1024, 256, 256))
+    ap.add_argument("--budget-mib", type=number(0, above=True), default=8)
+    ap.add_argument("--repeats", type=integer(1), default=2)
     ap.add_argument("--dir", default=None)
     ap.add_argument("--out", default="docs/bench")
     a = ap.parse_args(argv)
     if a.probe:
         return probe(a.probe[0], a.probe[1], int(a.probe[2]))
-    shape = tuple(int(n) for n in a.shape.split(","))
+    shape = a.shape
     budget = int(a.budget_mib * (1 << 20))
     records = []
     with tempfile.TemporaryDirectory(dir=a.dir) as tmp:
@@ -155,8 +157,9 @@ def main(argv=None):
         rows.append(f"| {runs[0]['format']} ({kind}) | {mib(runs[0]['data'])} | {mib(runs[0]['kept'])} | "
                     f"{mib(runs[0]['bound'])} | {', '.join(mib(r['growth']) for r in runs)} | "
                     f"{np.median([r['preprocess_seconds'] for r in runs]):.1f} |")
+    shape_arg = ",".join(map(str, shape))
     (out / "out-of-core.md").write_text(
-        f"# Out-of-core preprocessing\n\n`python -m tilecast.bench.out_of_core --shape {a.shape} "
+        f"# Out-of-core preprocessing\n\n`python -m tilecast.bench.out_of_core --shape {shape_arg} "
         f"--budget-mib {a.budget_mib:g} --repeats {a.repeats}` on {result['cpu']}: a uint8 volume of shape "
         f"{list(shape)} preprocessed with a {a.budget_mib:g} MiB slab budget, one thread, each run in a fresh "
         "process; growth of the peak RSS over a baseline taken after a small volume of the same format.\n\n"

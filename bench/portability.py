@@ -22,6 +22,11 @@ import sys
 import time
 from pathlib import Path
 
+from tilecast.options import LANE_CHOICES, MAX_K
+
+from .protocol import VIEWS
+from .run import MAX_SIZE, choice_list, integer
+
 RUNTIMES = {"pocl": None, "pocl-debian": "+debian", "intel": "Intel(R) OpenCL"}
 TARGET = 1.25          # the bound: the probe's choice within 1.25x of the best variant
 
@@ -123,13 +128,13 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", default="bonsai")
     p.add_argument("--data", help="folder of NAME.json volumes (default as tilecast bench)")
-    p.add_argument("--size", type=int, default=512)
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
     p.add_argument("--distance", choices=("far", "close"), default="far")
-    p.add_argument("--views", type=int, default=6, help="the first N of the six paper views")
-    p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--k", type=int, default=70)
+    p.add_argument("--views", type=integer(1, len(VIEWS)), default=6, help="the first N of the six paper views")
+    p.add_argument("--rounds", type=integer(1), default=5)
+    p.add_argument("--k", type=integer(0, MAX_K), default=70)
     p.add_argument("--runtimes", default="pocl,intel", help=f"comma list of {', '.join(RUNTIMES)}")
-    p.add_argument("--lanes", default="1,8,16")
+    p.add_argument("--lanes", type=choice_list(LANE_CHOICES), default=[1, 8, 16])
     p.add_argument("--kernels", help="kernels folder (default: the installed kernels)")
     p.add_argument("--out", default="bench/results/portability", help="writes OUT.json and OUT.md")
     a = p.parse_args(argv)
@@ -144,14 +149,13 @@ def main(argv=None):
             clrt.register_icd("intel")                   # before anything lists platforms
         import tilecast as tc
         from .datasets import data_dir, load_dataset
-        from .protocol import VIEWS
         folder = data_dir(a.data)
         if folder is None:
             p.error("no dataset folder: give --data or set TILECAST_DATA")
         vol = load_dataset(a.dataset, folder)
         cams = [tc.Camera.paper_view(vol, zenith=z, azimuth=az, distance=a.distance, width=a.size, height=a.size)
                 for z, az in VIEWS[:a.views]]
-        res = measure(runtimes, vol, cams, a.rounds, [int(x) for x in a.lanes.split(",")], kernels=a.kernels, k=a.k)
+        res = measure(runtimes, vol, cams, a.rounds, a.lanes, kernels=a.kernels, k=a.k)
     except TilecastError as e:
         print(f"portability: {e}", file=sys.stderr)
         return 2

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .run import integer, shape_zyx
+
 
 def _modes(rng, n, kmin, kmax):
     """n random 2-D wave vectors with |k| in [kmin, kmax] (radians per unit length), phases, weights ~ 1/|k|."""
@@ -104,15 +106,12 @@ def write_volume(shape, out_dir, seed=0, name=None):
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.rmi", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--shape", default="256,256,256", help="nz,ny,nx (the paper's case: 1920,2048,2048)")
+    p.add_argument("--shape", type=shape_zyx(2), default=(256, 256, 256),
+                   help="nz,ny,nx (the paper's case: 1920,2048,2048)")
     p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=integer(0), default=0)
     args = p.parse_args(argv)
-    shape = tuple(int(v) for v in args.shape.split(","))
-    if len(shape) != 3 or min(shape) < 2:
-        print(f"--shape wants nz,ny,nx with every axis >= 2, got {args.shape!r}", file=sys.stderr)
-        return 2
-    print(write_volume(shape, args.out, args.seed))
+    print(write_volume(args.shape, args.out, args.seed))
     return 0
 
 

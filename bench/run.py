@@ -61,6 +61,59 @@ def integers(lo, hi=None, empty=False):
     return parse
 
 
+def number(lo, hi=None, above=False):
+    """An argparse type: one finite number in [lo, hi] (`above`: lo itself excluded)."""
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        low_ok = value > lo if above else value >= lo           # False for NaN
+        if not low_ok or value == float("inf") or (hi is not None and value > hi):
+            low = f"above {lo:g}" if above else f"at least {lo:g}"
+            want = f"a number {low}" + (f" and at most {hi:g}" if hi is not None else "")
+            raise argparse.ArgumentTypeError(f"wants {want}, got {text!r}")
+        return value
+    return parse
+
+
+def choice_list(choices):
+    """An argparse type: a comma list of integers, each one of `choices`."""
+    def parse(text):
+        try:
+            value = [int(t) for t in text.split(",")]
+        except ValueError:
+            value = []
+        if not value or any(v not in choices for v in value):
+            raise argparse.ArgumentTypeError(
+                f"wants a comma list of {', '.join(map(str, choices))}, got {text!r}")
+        return value
+    return parse
+
+
+def shape_zyx(lo, hi=None):
+    """An argparse type: 'nz,ny,nx', three integers in [lo, hi], as a tuple."""
+    many = integers(lo, hi)
+
+    def parse(text):
+        value = many(text)
+        if len(value) != 3:
+            raise argparse.ArgumentTypeError(f"wants three integers nz,ny,nx, got {text!r}")
+        return tuple(value)
+    return parse
+
+
+def view_angles(text):
+    """An argparse type: 'ZENITH,AZIMUTH' in degrees (Camera.paper_view's), two finite numbers."""
+    try:
+        value = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        value = ()
+    if len(value) != 2 or not all(abs(v) < float("inf") for v in value):
+        raise argparse.ArgumentTypeError(f"wants ZENITH,AZIMUTH, two finite numbers of degrees, got {text!r}")
+    return value
+
+
 def distance_list(text):
     """An argparse type: a comma list of 'far', 'close' or positive finite distances (Camera.paper_view's)."""
     parts = text.split(",")

@@ -28,6 +28,8 @@ from tilecast.atomic import atomic_write
 from tilecast.variants import cpu_info
 from tilecast.viewer.headless import chrome, displayed_frames, wait
 
+from .run import MAX_SIZE, integer, integers, number
+
 
 def start_server(volume):
     p = subprocess.Popen([sys.executable, "-m", "tilecast", "view", str(volume), "--port", "0", "-q"],
@@ -109,10 +111,10 @@ def summary(rows, requests=None, seconds=None):
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.viewer_latency", description=__doc__.split("\n\n")[0])
     p.add_argument("volume", nargs="?", default=None, help="default: bonsai of ../shared/data")
-    p.add_argument("--sizes", default="512,1024")
-    p.add_argument("--repeats", type=int, default=15)
-    p.add_argument("--drag-seconds", type=float, default=3.0)
-    p.add_argument("--idle-seconds", type=float, default=10.0)
+    p.add_argument("--sizes", type=integers(1, MAX_SIZE), default=[512, 1024])
+    p.add_argument("--repeats", type=integer(1), default=15)
+    p.add_argument("--drag-seconds", type=number(0, above=True), default=3.0)
+    p.add_argument("--idle-seconds", type=number(0, above=True), default=10.0)
     p.add_argument("--out", default=None)
     p.add_argument("--screenshot", default=None, help="also save a screenshot of the page (bonsai, 2-D TF)")
     args = p.parse_args(argv)
@@ -131,7 +133,7 @@ def main(argv=None):
         shown(d, 1)
         wait(lambda: d.execute_script("return window.tilecast.state.spec && window.tilecast.state.lastDrawn >= 2"),
              120, "the automatic TF's frame")
-        for size in (int(s) for s in args.sizes.split(",")):
+        for size in args.sizes:
             shown(d, d.execute_script("return window.tilecast.setSize(arguments[0])", size))
             single(d, True, 3)                                     # warm: coarse factor settles
             row = {"size": size}
@@ -142,7 +144,7 @@ def main(argv=None):
             results.append(row)
             print(json.dumps(row), flush=True)
         # TF edits last (they leave the page on their TF): classification + Phase I/II per step.
-        size = int(args.sizes.split(",")[0])
+        size = args.sizes[0]
         shown(d, d.execute_script("return window.tilecast.setSize(arguments[0])", size))
         hist = d.execute_script("return window.tilecast.state.info.histogram.density_range")
         tf_edits(d, True, 2, hist)                                 # warm
@@ -176,7 +178,8 @@ def main(argv=None):
           f"view 45,102 far orbiting by 3° steps; server and browser on the same machine. CPU: {cpu.get('model')} "
           f"({isa}, {cpu.get('cpus')} CPUs). Medians ({args.repeats} single steps per case, fewer for 1024² full "
           f"frames; drag: steps every 16 ms for {args.drag_seconds:g} s).", "",
-          f"`python -m tilecast.bench.viewer_latency {args.volume} --sizes {args.sizes} --repeats {args.repeats}`", "",
+          f"`python -m tilecast.bench.viewer_latency {args.volume} --sizes {','.join(map(str, args.sizes))} "
+          f"--repeats {args.repeats}`", "",
           f"Load average (1, 5, 15 min) before {', '.join(f'{v:.1f}' for v in load_before)}, after "
           f"{', '.join(f'{v:.1f}' for v in os.getloadavg())}: other work on the machine slows the render times.", "",
           "| size | case | pixels rendered | latency ms | p90 ms | render ms | encode ms | overhead ms | shown / s |",

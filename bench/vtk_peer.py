@@ -54,6 +54,9 @@ from pathlib import Path
 import numpy as np
 
 from tilecast.atomic import atomic_write
+from tilecast.options import MAX_K
+
+from .run import MAX_SIZE, MAX_THREADS, integer, integers, view_angles
 
 DIFF_GAIN = 4.0          # |difference| panel of save_side_by_side is shown x4 (clipped)
 VTK_MAX_TABLE = 4096     # tilecast density bins at most (VTK uses up to 32768 for wide ranges)
@@ -535,28 +538,25 @@ def markdown_table(results):
 # --------------------------------------------------------------------------- command line
 
 def _parse_views(text):
+    """An argparse type: 'paper' (or 'all'), or 'z,a;z,a;...' of bench.run.view_angles."""
     from .protocol import VIEWS
     if text in ("paper", "all"):
         return list(VIEWS)
-    views = []
-    for part in text.split(";"):
-        z, a = part.split(",")
-        views.append((float(z), float(a)))
-    return views
+    return [view_angles(part) for part in text.split(";")]
 
 
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m tilecast.bench.vtk_peer", description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", default="bonsai", help="name in the data folder (NAME.json)")
     p.add_argument("--data", default=None, help="folder of NAME.json + NAME.raw.gz volumes")
-    p.add_argument("--size", default="512", help="comma list of square image sizes")
-    p.add_argument("--views", default="paper", help="'paper' (the six views) or 'z,a;z,a;...'")
+    p.add_argument("--size", type=integers(1, MAX_SIZE), default=[512], help="comma list of square image sizes")
+    p.add_argument("--views", type=_parse_views, default="paper", help="'paper' (the six views) or 'z,a;z,a;...'")
     p.add_argument("--distance", default="far")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=None,
+    p.add_argument("--repeats", type=integer(1), default=3)
+    p.add_argument("--threads", type=integer(1, MAX_THREADS), default=None,
                    help="threads for both: VTK's mapper and PoCL (POCL_MAX_PTHREAD_COUNT, unless already set)")
     p.add_argument("--gradient", default="ramp", choices=("ramp", "none", "both"))
-    p.add_argument("--k", type=int, default=70)
+    p.add_argument("--k", type=integer(0, MAX_K), default=70)
     p.add_argument("--tile-size", type=int, choices=(2, 4, 8), default=2,
                    help="tilecast's list tile side in pixels (default 2, the paper's)")
     p.add_argument("--out", default="bench/results")
@@ -582,10 +582,10 @@ def main(argv=None):
     vol = load_dataset(args.dataset, folder)
     rt = tc.clrt.default_runtime(None)
     renderer = tc.Renderer(vol, k=args.k, device=rt, tile_size=args.tile_size)
-    views = _parse_views(args.views)
+    views = args.views
     results = []
     grads = ["ramp", "none"] if args.gradient == "both" else [args.gradient]
-    for size in [int(s) for s in args.size.split(",")]:
+    for size in args.size:
         for g in grads:
             stf = separable_tf(vol, gradient=g, index=renderer.index, step=renderer.step)
             res = compare(vol, views, size, repeats=args.repeats, threads=args.threads, distance=args.distance,

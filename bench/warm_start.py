@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .run import MAX_SIZE, integer, shape_zyx
+
 _CHILD = r'''
 import json, sys, time
 t0 = time.perf_counter()
@@ -193,15 +195,16 @@ def main(argv=None):
     ap.add_argument("--cli", nargs="+", metavar="VOLUME", help="time warm `tilecast render` of these volumes")
     ap.add_argument("--cache-dir", default=None, help="with --cli: TILECAST_CACHE_DIR for the runs")
     ap.add_argument("--name", default=None, help="with --cli: suffix of the output files")
-    ap.add_argument("--shape", default="512,512,512", help="z,y,x of the uint8 volume (default 512^3 = 128 MiB)")
-    ap.add_argument("--size", type=int, default=256, help="frame width and height")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--shape", type=shape_zyx(2), default=(512, 512, 512),
+                    help="z,y,x of the uint8 volume (default 512^3 = 128 MiB)")
+    ap.add_argument("--size", type=integer(1, MAX_SIZE), default=256, help="frame width and height")
+    ap.add_argument("--repeats", type=integer(1), default=3)
     ap.add_argument("--dir", default=None, help="where the volume is written (default: a temporary folder)")
     ap.add_argument("--out", default="docs/bench", help="folder for warm-start.json and warm-start.md")
     args = ap.parse_args(argv)
     if args.cli:
         return cli_main(args)
-    shape = tuple(int(v) for v in args.shape.split(","))
+    shape = args.shape
     folder = Path(args.dir or tempfile.mkdtemp(prefix="tilecast-warm-"))
     src = write_volume(folder, shape)
     cold_runs, warm_runs, part_runs = [], [], []
@@ -240,7 +243,8 @@ def main(argv=None):
     md = [f"# Warm start (issue 20): {'x'.join(map(str, shape))} uint8 ({nbytes / 2**20:.0f} MiB), "
           f"{args.size}² frame",
           "",
-          f"`python -m tilecast.bench.warm_start --shape {args.shape} --size {args.size} --repeats {args.repeats}`"
+          f"`python -m tilecast.bench.warm_start --shape {','.join(map(str, shape))} --size {args.size} "
+          f"--repeats {args.repeats}`"
           f" on {result['cpu']} ({result['cores']} cores), medians of {args.repeats} fresh processes each; "
           f"index file {result['index_bytes'] / 2**20:.0f} MiB. Shared machine: timings are noisy. "
           "Page cache warm after the first run (files read from memory, not disk).",

@@ -260,3 +260,52 @@ def test_bench_refuses_missing_inputs_before_the_probe(tmp_path, monkeypatch, ca
     assert run.main([a.format(tmp=tmp_path) for a in argv] + ["--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "tilecast bench: error:" in err and message in err and not out.exists(), err
+
+
+TOOL_BAD_OPTIONS = [
+    ("modes", ["--views", "0"], "--views"), ("modes", ["--repeats", "0"], "--repeats"),
+    ("modes", ["--size", "nan"], "--size"),
+    ("portability", ["--views", "7"], "--views"), ("portability", ["--rounds", "0"], "--rounds"),
+    ("portability", ["--lanes", "1,3"], "--lanes"),
+    ("kernel_ab", ["A", "B", "--rounds", "0"], "--rounds"), ("kernel_ab", ["A", "B", "--threads", "-1"], "--threads"),
+    ("kernel_ab", ["A", "B", "--ghz", "nan"], "--ghz"),
+    ("vtk_peer", ["--size", "512,0"], "--size"), ("vtk_peer", ["--views", "nan,1"], "--views"),
+    ("vtk_peer", ["--repeats", "0"], "--repeats"),
+    ("dense", ["--threads", "0"], "--threads"), ("dense", ["--alpha", "0"], "--alpha"),
+    ("dense", ["--n", "1"], "--n"), ("dense", ["--render-size", "99999"], "--render-size"),
+    ("clip", ["VOL", "--rounds", "0"], "--rounds"), ("clip", ["VOL", "--view", "45"], "--view"),
+    ("clip", ["VOL", "--size", "-5"], "--size"),
+    ("gathers", ["--iters", "0"], "--iters"), ("gathers", ["--ghz", "-1"], "--ghz"),
+    ("gathers", ["--rounds", "nan"], "--rounds"),
+    ("large", ["VOL", "--repeats", "0"], "--repeats"), ("large", ["VOL", "--k", "-1"], "--k"),
+    ("warm_start", ["--shape", "512,512"], "--shape"), ("warm_start", ["--repeats", "0"], "--repeats"),
+    ("viewer_latency", ["--sizes", "0"], "--sizes"), ("viewer_latency", ["--drag-seconds", "inf"], "--drag-seconds"),
+    ("mpi", ["--ranks", "0"], "--ranks"), ("mpi", ["--rounds", "0"], "--rounds"), ("mpi", ["--lanes", "3"], "--lanes"),
+    ("out_of_core", ["--budget-mib", "nan"], "--budget-mib"), ("out_of_core", ["--shape", "0,1,1"], "--shape"),
+    ("out_of_core", ["--repeats", "0"], "--repeats"),
+    ("rmi", ["--out", "OUT", "--shape", "1,2,2"], "--shape"), ("rmi", ["--out", "OUT", "--seed", "-1"], "--seed"),
+    ("classify", ["VOL", "--repeats", "0"], "--repeats"),
+    ("gallery", ["--out", "OUT", "--size", "4"], "--size"), ("gallery", ["--out", "OUT", "--view", "a,b"], "--view"),
+]
+
+
+@pytest.mark.parametrize("tool, argv, option", TOOL_BAD_OPTIONS)
+def test_bench_tools_refuse_bad_numbers_while_parsing(tool, argv, option, monkeypatch, capsys):
+    """Each standalone bench tool turns a zero, negative, NaN or absurd count into argparse's error
+    naming the option (exit 2), before it loads a volume, starts a device or a process."""
+    import importlib
+    import subprocess
+    import tilecast
+    from tilecast import clrt, render
+    from tilecast.bench import datasets
+
+    def fail(*a, **kw):
+        pytest.fail(f"{tool} {argv} got past parsing")
+    for owner, name in [(tilecast, "Renderer"), (render, "Renderer"), (tilecast, "load"), (clrt, "default_runtime"),
+                        (subprocess, "Popen"), (datasets, "load_dataset"), (datasets, "data_dir")]:
+        monkeypatch.setattr(owner, name, fail)
+    module = importlib.import_module(f"tilecast.bench.{tool}")
+    with pytest.raises(SystemExit) as exc:
+        module.main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"argument {option}" in err and argv[-1] in err, err
