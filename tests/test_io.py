@@ -425,6 +425,7 @@ def test_nrrd_unsupported_encoding(tmp_path, encoding):
     ("sizes: 5 4", "'sizes'"), ("sizes: 5 0 3", "'sizes' must be positive and at most 2147483647 (voxels per axis), got [5, 0, 3]"), ("endian: middle", "'middle'"),
     ("line skip: 2", "line skip 2"), ("byte skip: -3", "byte skip -3"), ("spacings: 1 x 1", "'spacings'"),
     ("space directions: (1,0,0) none none", "'space directions'"),
+    ("space: mars", "'space' is 'mars', not one of NRRD's spaces"),
 ])
 def test_nrrd_bad_field_value(tmp_path, bad, match):
     arr = sample("uint8")
@@ -433,6 +434,13 @@ def test_nrrd_bad_field_value(tmp_path, bad, match):
     (tmp_path / "v.nrrd").write_bytes(("\n".join(lines) + "\n\n").encode() + nrrd_payload(arr))
     with expect(VolumeFileError, "v.nrrd", match):
         load(tmp_path / "v.nrrd")
+
+
+@pytest.mark.parametrize("space", ["left-posterior-superior", "RAS", "scanner-xyz", "3D-right-handed"])
+def test_nrrd_spaces_of_the_format_are_read(tmp_path, space):
+    arr = sample("uint8")
+    (tmp_path / "v.nrrd").write_bytes(nrrd_header(arr, extra=[f"space: {space}"]).encode() + b"\n" + nrrd_payload(arr))
+    assert np.array_equal(np.asarray(load(tmp_path / "v.nrrd").data), arr)
 
 
 def test_nrrd_not_a_nrrd(tmp_path):

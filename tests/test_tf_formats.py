@@ -352,6 +352,8 @@ BAD = {
                              ["density_range", "float32", "1e+308"]),
     "range_below_float32": ({"density_range": [0, 1e-300], "gradient_range": GR, "widgets": [BOX]},
                             ["density_range", "float32", "1e-300"]),
+    "gradient_range_negative": ({"density_range": DR, "gradient_range": [-10, -5], "widgets": [BOX]},
+                                ["gradient_range", "never negative", "hi > 0"]),
     "gradient_ramp_overflow": ({"density_range": DR, "gradient_range": GR, "opacity": [[0, 0], [50, 1]],
                                 "gradient_ramp": [-1e308, 1e308]}, ["gradient_ramp", "span", "1e+308"]),
 }

@@ -497,7 +497,18 @@ def _nrrd_required(fields, key, label, path):
     return fields[key]
 
 
+# The world spaces the NRRD format defines (its `space` field); tilecast renders voxel space as
+# stored, so the field only has to be one of them.
+NRRD_SPACES = ("right-anterior-superior", "ras", "left-anterior-superior", "las", "left-posterior-superior", "lps",
+               "right-anterior-superior-time", "rast", "left-anterior-superior-time", "last",
+               "left-posterior-superior-time", "lpst", "scanner-xyz", "scanner-xyz-time", "3d-right-handed",
+               "3d-left-handed", "3d-right-handed-time", "3d-left-handed-time")
+
+
 def _nrrd_spacing_xyz(fields, path):
+    if "space" in fields and fields["space"].strip().lower() not in NRRD_SPACES:
+        raise VolumeFileError(f"{path}: NRRD field 'space' is {fields['space'].strip()!r}, not one of NRRD's spaces "
+                              f"(RAS, LAS, LPS, scanner-xyz, 3D-right-handed, ...)")
     if "spacedirections" in fields:
         value = fields["spacedirections"]
         vectors = re.findall(r"\(([^)]*)\)", value)

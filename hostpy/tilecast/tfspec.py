@@ -414,6 +414,9 @@ def build_table(spec, name="tf", base_dir="."):
             raise w.error("", f"missing field '{field}'")
     drange = _range(w, "density_range", spec["density_range"])
     grange = _range(w, "gradient_range", spec["gradient_range"])
+    if grange[1] <= 0:          # every sample's magnitude would clamp into the last gradient bin
+        raise w.error("gradient_range", f"gradient magnitudes are never negative: needs hi > 0, got "
+                                        f"[{grange[0]:g}, {grange[1]:g}]")
     for field in ANNOTATIONS:
         if field in spec and not isinstance(spec[field], str):
             raise w.error(field, f"must be a string, got {spec[field]!r}")
