@@ -913,3 +913,21 @@ def test_load_without_the_range_pass_reads_no_voxel_and_cannot_be_indexed(tmp_pa
     assert vol.value_range is None and vol.background is None and vol.shape == (4, 5, 6)
     with pytest.raises(tc.VolumeDataError, match="range_pass=False"):
         tc.build_index(vol, cache=False)
+
+
+def test_sidecar_empty_data_file_field_is_named(tmp_path):
+    """data_file "" was read as the folder '.': 'data file is a directory'."""
+    arr = sample("uint8")
+    write_raw(tmp_path / "v.raw", arr)
+    path = write_sidecar(tmp_path, "v", arr.shape, "uint8", data_file="")
+    with expect(VolumeFileError, "v.json", "field 'data_file' is empty"):
+        load(path)
+
+
+def test_sidecar_default_data_file_that_is_a_link_loop_is_named(tmp_path):
+    """NAME.raw a link to itself was reported as 'data file not found'."""
+    arr = sample("uint8")
+    path = write_sidecar(tmp_path, "v", arr.shape, "uint8")
+    (tmp_path / "v.raw").symlink_to(tmp_path / "v.raw")
+    with expect(VolumeFileError, "v.raw", "symbolic links"):
+        load(path)

@@ -432,10 +432,14 @@ def _load_sidecar(json_path, data_path, background, mmap, source):
     if data_path is None:
         data_file = _json_field(meta, "data_file", str, json_path, None)
         if data_file is not None:
+            if not data_file.strip():
+                raise VolumeFileError(f"{json_path}: field 'data_file' is empty; name the data file or leave the "
+                                      f"field out (then NAME.raw.gz or NAME.raw beside the sidecar is read)")
             data_path, named_by = json_path.parent / data_file, f"field 'data_file' in {json_path}"
         else:
             candidates = [json_path.with_suffix(".raw.gz"), json_path.with_suffix(".raw")]
-            data_path = next((c for c in candidates if c.exists()), None)
+            # lexists: a broken link or a link loop is named by check_file, not reported as missing
+            data_path = next((c for c in candidates if os.path.lexists(c)), None)
             if data_path is None:
                 raise VolumeFileError(f"{json_path}: data file not found: looked for {candidates[0]} and "
                                       f"{candidates[1]} (or set field 'data_file')")
