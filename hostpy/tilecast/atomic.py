@@ -17,6 +17,11 @@ _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"), (
           (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"))
 
 
+# What atomic_write's temporary name adds to the output's: a leading ".", mkstemp's 8 random
+# characters and ".tmp".
+_TEMP_NAME_EXTRA = 13
+
+
 def check_output_path(path):
     """The path to write for output `path` (a link resolved to its target), or OutputFileError
     naming what is wrong; checked before any expensive work."""
@@ -33,10 +38,9 @@ def check_output_path(path):
         name_max = os.pathconf(parent, "PC_NAME_MAX") if parent_is_dir else None
     except OSError as e:
         raise OutputFileError(f"cannot check output {path}: {e.strerror}") from None
-    # The temporary file beside it adds a dot, eight random characters and ".tmp" to the name.
-    if name_max is not None and len(os.fsencode(target.name)) + 13 > name_max:
+    if name_max is not None and len(os.fsencode(target.name)) + _TEMP_NAME_EXTRA > name_max:
         raise OutputFileError(f"output name {target.name[:40]}... is {len(os.fsencode(target.name))} bytes long; "
-                              f"at most {name_max - 13} fit in {parent}")
+                              f"at most {name_max - _TEMP_NAME_EXTRA} fit in {parent}")
     if not parent_is_dir:
         raise OutputFileError(f"output folder {parent} of {path.name} does not exist")
     if st is not None:

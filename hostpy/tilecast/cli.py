@@ -109,7 +109,6 @@ def render_checks(args):
         raise RenderOptionError("--tf and --auto-tf exclude each other")
     if args.stats:
         check_output_path(args.stats)
-        check_outputs_apart([args.output, args.stats], [])
     with files_read() as tf_files:
         tf = TransferFunction.from_json(args.tf) if args.tf else None
     check_outputs_apart([args.output, args.stats], [args.volume, *tf_files])
@@ -126,9 +125,8 @@ def cmd_render(args):
         from .distributed import cmd_render as distributed_render
         return distributed_render(args)
     from .camera import Camera
-    from .render import Renderer, check_frame_memory, check_sample_reach
-
     from .io import files_read
+    from .render import Renderer, check_frame_memory, check_sample_reach
 
     out, bits, background, tf, region = render_checks(args)
     # (k clamped: a k out of range gets the Renderer's own error)
@@ -219,6 +217,7 @@ def _same_file(a, b):
 
 def cmd_histogram(args):
     from .histplot import histogram_figure
+    from .io import files_read
     from .preprocess import build_index
 
     check_output_path(args.output)
@@ -234,8 +233,6 @@ def cmd_histogram(args):
     if args.tf:                                       # a bad TF fails before the volume is read
         from .transfer import TransferFunction
         TransferFunction.from_json(args.tf)
-    from .io import files_read
-
     with files_read() as volume_files:
         vol = _load(args)
     check_outputs_apart([args.output], [args.tf, *volume_files])

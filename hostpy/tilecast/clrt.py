@@ -186,6 +186,10 @@ def choose_device(spec=None):
                       + "; ".join(f"{p.version} / {d.name}" for p, d in devices))
 
 
+def _kernel_key(source_name, name, defines):
+    return source_name, name, tuple(sorted(defines.items()))
+
+
 class Runtime:
     """A context and queue on one device, with programs built per option set."""
 
@@ -215,7 +219,7 @@ class Runtime:
         """True the first time it is asked for this kernel and option set, then False: a CPU runtime
         builds a kernel's work-group function at its first launch (PoCL: about a second with a cold
         cache), which a caller that times launches keeps out of the timed one."""
-        key = (source_name, name, tuple(sorted(defines.items())))
+        key = _kernel_key(source_name, name, defines)
         if key in self._launched:
             return False
         self._launched.add(key)
@@ -247,7 +251,7 @@ class Runtime:
 
     def kernel(self, source_name, name, defines):
         prg = self.program(source_name, defines)
-        key = (source_name, name, tuple(sorted(defines.items())))
+        key = _kernel_key(source_name, name, defines)
         kern = self._programs.get(key)
         if kern is None:
             kern = cl.Kernel(prg, name)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RenderOptionError, TilecastError
+from .volume import subcube_grid
 
 # Launchers' world-size variables: Open MPI, MPICH / Intel MPI (PMI), PMIx (MPICH's hydra, Slurm).
 LAUNCHER_SIZE_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS")
@@ -100,7 +101,7 @@ def decompose(shape_zyx, n_ranks, subcube=8, spacing_zyx=(1.0, 1.0, 1.0)):
     shape = tuple(int(n) for n in shape_zyx)
     if n_ranks < 1:
         raise RenderOptionError(f"the number of ranks must be at least 1, got {n_ranks}")
-    grid = tuple(-(-(n - 1) // subcube) for n in shape)
+    grid = subcube_grid(shape, subcube)
     spacing = np.asarray(spacing_zyx, np.float64)
     bricks = []
 

@@ -73,22 +73,34 @@ def load(path, background=None, mmap=None, cache=True, series=None, level=None, 
     a pass over the data; cache=False always passes over the data. range_pass=False makes no pass
     and leaves the range unknown (Volume's range_pass): the volume can only hand out parts of itself.
     """
-    previous = getattr(_opened, "files", None), getattr(_opened, "cache", False), getattr(_opened, "range_pass", True)
-    _opened.files, _opened.cache, _opened.range_pass = [], bool(cache), bool(range_pass)
+    previous = getattr(_opened, "cache", False), getattr(_opened, "range_pass", True)
+    _opened.cache, _opened.range_pass = bool(cache), bool(range_pass)
     try:
-        volume = _load(Path(path), background, mmap, series, level)
+        with _identities_read() as identities:
+            volume = _load(Path(path), background, mmap, series, level)
         # What the voxels came from, as stat saw each file before it was read: the index cache keys a
         # file-backed volume on this instead of hashing all its data again (preprocess.cache_key).
-        volume.file_identity = tuple(dict.fromkeys(_opened.files))
+        volume.file_identity = tuple(dict.fromkeys(identities))
     finally:
-        read = _opened.files
-        _opened.files, _opened.cache, _opened.range_pass = previous
-        if previous[0] is not None:         # an enclosing files_read() sees them too
-            previous[0].extend(read)
+        _opened.cache, _opened.range_pass = previous
     return volume
 
 
-_opened = threading.local()    # files.append(identity) of each file check_file passes while load runs
+_opened = threading.local()    # files.append(identity) of each file check_file passes in a recording
+
+
+@contextlib.contextmanager
+def _identities_read():
+    """The file_identity of every file check_file passes inside the block; an enclosing recording
+    gets them too."""
+    enclosing = getattr(_opened, "files", None)
+    _opened.files = identities = []
+    try:
+        yield identities
+    finally:
+        _opened.files = enclosing
+        if enclosing is not None:
+            enclosing.extend(identities)
 
 
 @contextlib.contextmanager
@@ -96,14 +108,12 @@ def files_read():
     """A list that collects the resolved path of every file check_file passes inside the block (a
     volume's files through load, a TF's JSON and table file through TransferFunction.from_json):
     what an output must not overwrite."""
-    previous = getattr(_opened, "files", None)
-    _opened.files = []
     paths = []
-    try:
-        yield paths
-    finally:
-        paths.extend(dict.fromkeys(identity[0] for identity in _opened.files))
-        _opened.files = previous
+    with _identities_read() as identities:
+        try:
+            yield paths
+        finally:
+            paths.extend(dict.fromkeys(identity[0] for identity in identities))
 
 
 def file_identity(path, st):

@@ -28,7 +28,7 @@ from .atomic import atomic_write
 from .errors import OutputFileError, RenderOptionError, VolumeDataError
 from .options import DEFAULT_SUBCUBE, SUBCUBE_SIZES
 from .slabs import read_rows, rows, rows_per_slab
-from .volume import check_subcube_count
+from .volume import check_subcube_count, subcube_grid
 
 INDEX_FORMAT = 7          # bump when the layout of a cached index changes
 GRADIENT_STEPS = 65535    # gradient magnitudes are kept as uint16 multiples of the index's gradient_unit
@@ -668,7 +668,7 @@ def _build(volume, B, progress=None, slab_budget=None):
     slab_budget = SLAB_BUDGET if slab_budget is None else slab_budget
     data = volume.data
     nz, ny, nx = data.shape
-    grid = tuple(-(-(n - 1) // B) for n in data.shape)              # subcubes per axis (z, y, x)
+    grid = subcube_grid(data.shape, B)                               # subcubes per axis (z, y, x)
     unit = _gradient_unit(volume)
 
     vmin, vmax = histogram_density_range(volume.value_range)

@@ -235,10 +235,11 @@ class Renderer:
                 "task_counter": rt.to_device(np.zeros(1, np.int32), writable=True),
                 "task_owner": rt.to_device(owner, writable=True), "image": rt.empty(image.nbytes),
                 "counters": rt.empty(counters.nbytes)}
-        kernel = self._kernel()
+        defines = self._kernel_defines()
+        kernel = rt.kernel("render.cl", "render", defines)
         launch_args = [args[name] for name in RENDER_KERNEL_ARGS]
         setup_seconds = 0.0
-        if rt.first_launch("render.cl", "render", self._kernel_defines()):
+        if rt.first_launch("render.cl", "render", defines):
             # Untimed: a launch whose groups find the task counter past the last task, so that the
             # runtime's build at a kernel's first launch stays out of Phase II's time.
             t_setup = time.perf_counter()

@@ -1,6 +1,8 @@
 """Volume: a scalar field data[z, y, x] on a rectilinear grid with spacing (sz, sy, sx)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import VolumeDataError
@@ -10,11 +12,21 @@ from .slabs import cast, is_slab_source, slabs
 SUPPORTED_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16), np.dtype(np.float32))
 MAX_AXIS = np.iinfo(np.int32).max   # the kernels hold vertices per axis in int32
 MAX_SUBCUBES = np.iinfo(np.int32).max   # and a subcube's linear id and its brick id in int32
+# World sizes the camera and the kernels' float32 frame handle: on a 16^3 volume, spacing 1e-14 (a box
+# of 1.5e-13) made the camera refuse the view and 1e18 (1.5e19) lost samples; 1e7 * MAX_AXIS is 2e16.
+SPACING_BOUNDS = (1e-10, 1e7)
+# The ray step is a fraction of the smallest spacing, so samples per ray grow with max / min spacing;
+# real anisotropy (thick CT slices, light-sheet z steps) stays far below this.
+MAX_SPACING_RATIO = 1e4
+
+
+def subcube_grid(shape, subcube):
+    """Subcubes per axis of `subcube` cells per side that cover a volume of `shape` vertices."""
+    return tuple(-(-(int(n) - 1) // subcube) for n in shape)
 
 
 def subcube_count(shape, subcube):
-    """Subcubes of `subcube` cells per side that cover a volume of `shape` vertices."""
-    return int(np.prod([-(-(int(n) - 1) // subcube) for n in shape], dtype=object))
+    return math.prod(subcube_grid(shape, subcube))
 
 
 def check_subcube_count(shape, subcube, name):
@@ -24,12 +36,6 @@ def check_subcube_count(shape, subcube, name):
     if n > MAX_SUBCUBES:
         raise VolumeDataError(f"{name}: shape_zyx {tuple(shape)} makes {n} subcubes of {subcube}^3 cells, more than "
                               f"the {MAX_SUBCUBES} the kernels can index")
-# World sizes the camera and the kernels' float32 frame handle: on a 16^3 volume, spacing 1e-14 (a box
-# of 1.5e-13) made the camera refuse the view and 1e18 (1.5e19) lost samples; 1e7 * MAX_AXIS is 2e16.
-SPACING_BOUNDS = (1e-10, 1e7)
-# The ray step is a fraction of the smallest spacing, so samples per ray grow with max / min spacing;
-# real anisotropy (thick CT slices, light-sheet z steps) stays far below this.
-MAX_SPACING_RATIO = 1e4
 
 
 class Volume:
