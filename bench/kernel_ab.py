@@ -127,14 +127,16 @@ def compare(versions, volume, cameras, rounds, tf=None, k=70, device=None, worke
     import numpy as np
     import tilecast as tc
 
-    tfs = {}
+    tfs = []                                        # (index, its automatic TF)
 
     def tf_of(r):                                   # the automatic TF, once per index
         if tf is not None:
             return tf
-        if id(r.index) not in tfs:
-            tfs[id(r.index)] = tc.auto_transfer_function(r.index, "boundary")
-        return tfs[id(r.index)]
+        for index, auto in tfs:
+            if index is r.index:
+                return auto
+        tfs.append((r.index, tc.auto_transfer_function(r.index, "boundary")))
+        return tfs[-1][1]
 
     with tempfile.TemporaryDirectory() as tmp:
         runners = []
@@ -177,10 +179,34 @@ def compare(versions, volume, cameras, rounds, tf=None, k=70, device=None, worke
             "ghz": ghz, "versions": out}
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m tilecast.bench.kernel_ab", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("kernels", nargs="+", help="kernels folders or tree:DIR checkouts; the first is the baseline")
+def check_json_path(p, path):
+    """A --json path that cannot be written is an argparse error, before any rendering."""
+    from tilecast.atomic import check_output_path
+    from tilecast.errors import TilecastError
+    if path is not None:
+        try:
+            check_output_path(path)
+        except TilecastError as e:
+            p.error(f"argument --json: cannot write {path}: {e}")
+
+
+def write_json(path, result, tool):
+    """The run's result as JSON at path (none if path is None), written whole or not at all. Returns
+    the exit status: 2 with a message naming the file if it cannot be written."""
+    from tilecast.atomic import atomic_write
+    from tilecast.errors import TilecastError
+    if path is None:
+        return 0
+    try:
+        atomic_write(path, lambda f: f.write(json.dumps(result, indent=1).encode()))
+    except TilecastError as e:
+        print(f"{tool}: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_scene_arguments(p):
+    """The scene options that kernel_ab and ablate share."""
     p.add_argument("--dataset", default="bonsai", help="a dataset of --data (default bonsai)")
     p.add_argument("--data", help="folder of NAME.json volumes (default as tilecast bench)")
     p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
@@ -189,6 +215,30 @@ def main(argv=None):
     p.add_argument("--k", type=integer(0, MAX_K), default=70)
     p.add_argument("--threads", type=integer(1, MAX_THREADS),
                    help="POCL_MAX_PTHREAD_COUNT for this run (default: the CPUs)")
+
+
+def load_scene(a, p):
+    """The volume and the six paper views of parsed scene options a (argparse errors through p),
+    and what a tree: worker needs to load the same scene."""
+    import tilecast as tc
+    from .datasets import data_dir, load_dataset
+    from .protocol import VIEWS
+    folder = data_dir(a.data)
+    if folder is None:
+        p.error("no dataset folder: give --data or set TILECAST_DATA")
+    vol = load_dataset(a.dataset, folder)
+    cams = [tc.Camera.paper_view(vol, zenith=z, azimuth=az, distance=a.distance, width=a.size, height=a.size)
+            for z, az in VIEWS]
+    cfg = {"dataset": a.dataset, "data": str(folder), "size": a.size, "distance": a.distance,
+           "views": [list(v) for v in VIEWS]}
+    return vol, cams, cfg
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m tilecast.bench.kernel_ab", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("kernels", nargs="+", help="kernels folders or tree:DIR checkouts; the first is the baseline")
+    add_scene_arguments(p)
     p.add_argument("--ghz", type=number(0, above=True),
                    help="CPU clock for cycles per step (default: /proc/cpuinfo)")
     p.add_argument("--device")
@@ -198,25 +248,16 @@ def main(argv=None):
     a = p.parse_args(argv)
     if len(a.kernels) < 2:
         p.error("give at least two kernels folders")
+    check_json_path(p, a.json)
     for v in a.kernels:
         folder = Path(v[5:]) / "kernels" if v.startswith("tree:") else Path(v)
         if not (folder / "render.cl").is_file():
             p.error(f"no render.cl in {folder}")
     if a.threads:
         os.environ["POCL_MAX_PTHREAD_COUNT"] = str(a.threads)   # before the first platform query
-    import tilecast as tc
     from tilecast.errors import TilecastError
-    from .datasets import data_dir, load_dataset
-    from .protocol import VIEWS
-    folder = data_dir(a.data)
-    if folder is None:
-        p.error("no dataset folder: give --data or set TILECAST_DATA")
     try:
-        vol = load_dataset(a.dataset, folder)
-        cams = [tc.Camera.paper_view(vol, zenith=z, azimuth=az, distance=a.distance, width=a.size, height=a.size)
-                for z, az in VIEWS]
-        cfg = {"dataset": a.dataset, "data": str(folder), "size": a.size, "distance": a.distance,
-               "views": [list(v) for v in VIEWS]}
+        vol, cams, cfg = load_scene(a, p)
         res = compare(a.kernels, vol, cams, a.rounds, k=a.k, device=a.device, worker_cfg=cfg,
                       threads=a.threads or os.cpu_count(), ghz=a.ghz, lanes=a.lanes)
     except TilecastError as e:
@@ -228,12 +269,7 @@ def main(argv=None):
         print(f"{v['kernels']} (lanes {v['lanes']}): Phase II {v['phase2_seconds_per_view']:.4f} s/view{cyc}, "
               f"paired ratio {v['ratio_median']:.3f} [{v['ratio_min']:.3f}, {v['ratio_max']:.3f}], counters equal "
               f"{v['counters_equal']}, max |image difference| {v['max_abs_image_difference']:.2e}")
-    if a.json:
-        tmp = a.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(res, f, indent=1)
-        os.replace(tmp, a.json)
-    return 0
+    return write_json(a.json, res, "kernel_ab")
 
 
 if __name__ == "__main__":

@@ -73,6 +73,40 @@ def test_kernel_ab_tells_equal_kernels_from_changed_ones(tmp_path, monkeypatch):
     assert not other["counters_equal"] and other["max_abs_image_difference"] > 0
 
 
+def test_ablations_apply_to_the_kernels_and_change_what_they_say(tmp_path, monkeypatch):
+    """bench.ablate: every ablation's edit applies to the installed kernels; the ablated kernels build
+    and each renders a different image (the gathers only where the device's kernels use them: an x86
+    CPU with AVX2); a kernels folder that lacks an edit's text is refused by name."""
+    import shutil
+
+    import tilecast as tc
+    from conftest import device_spec
+    from tilecast.bench import ablate, datasets, kernel_ab
+    from tilecast.clrt import kernel_dir
+
+    monkeypatch.setenv("TILECAST_CACHE_DIR", str(tmp_path / "cache"))
+    folders = ablate.make_ablations(kernel_dir(), tmp_path / "abl")
+    assert set(folders) == set(ablate.ABLATIONS)
+    for name, folder in folders.items():
+        file = ablate.ABLATIONS[name][0]
+        assert (folder / file).read_text() != (kernel_dir() / file).read_text(), name
+    vol = datasets.generated(24)
+    cams = [tc.Camera.paper_view(vol, zenith=45, azimuth=12, distance="close", width=24, height=24)]
+    res = kernel_ab.compare([kernel_dir(), *folders.values()], vol, cams, rounds=1, k=4, device=device_spec(),
+                            lanes=8)
+    from tilecast.clrt import default_runtime
+    from tilecast.variants import cpu_info
+    gathers = default_runtime(device_spec()).is_cpu and cpu_info()["avx2"]
+    for name, v in zip(folders, res["versions"][1:]):
+        if name != "no-gathers" or gathers:
+            assert v["max_abs_image_difference"] > 0, name
+    broken = tmp_path / "broken"
+    shutil.copytree(kernel_dir(), broken)
+    (broken / "simd.h").write_text((broken / "simd.h").read_text().replace("gatherd_d256", "gather_other"))
+    with pytest.raises(ablate.AblationError, match="no-gathers.*simd.h"):
+        ablate.make_ablations(broken, tmp_path / "abl2")
+
+
 def test_bench_records_device_cpu_and_variant_and_compares_runs(tmp_path, monkeypatch, capsys):
     """The JSON carries device, driver, CPU model and ISA flags and the variant with the probe's
     record; `--compare A B` prints both side by side, and refuses files that are not bench JSON or
@@ -286,6 +320,9 @@ TOOL_BAD_OPTIONS = [
     ("rmi", ["--out", "OUT", "--shape", "1,2,2"], "--shape"), ("rmi", ["--out", "OUT", "--seed", "-1"], "--seed"),
     ("classify", ["VOL", "--repeats", "0"], "--repeats"),
     ("gallery", ["--out", "OUT", "--size", "4"], "--size"), ("gallery", ["--out", "OUT", "--view", "a,b"], "--view"),
+    ("ablate", ["--rounds", "0"], "--rounds"), ("ablate", ["--lanes", "3"], "--lanes"),
+    ("ablate", ["--json", "/nonexistent-folder/a.json"], "--json"),
+    ("kernel_ab", ["A", "B", "--json", "/nonexistent-folder/a.json"], "--json"),
 ]
 
 
