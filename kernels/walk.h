@@ -195,6 +195,17 @@ inline int walk_grid(Ray* r, int ia, int ib, float delta, float inv_delta, float
     return opaque;
 }
 
+// Samples ia..ib of a stretch of list blocks: one subcube block is marched, anything else walked
+// through the grid. Returns 1 once the ray is opaque.
+LANE_HELPER int walk_stretch(Ray* r, __global const Block* first, int one_subcube, int ia, int ib, float delta,
+                             float inv_delta, float ert, SCENE_PARAMS)
+{
+    if (one_subcube)
+        return march_subcube(r, first->lo[0] >> LOG2_SUBCUBE, first->lo[1] >> LOG2_SUBCUBE,
+                             first->lo[2] >> LOG2_SUBCUBE, ia, ib, delta, ert, SCENE_ARGS);
+    return walk_grid(r, ia, ib, delta, inv_delta, ert, SCENE_ARGS);
+}
+
 // The ray's samples i_next..i_last through the list of `tile` (tile_offsets, tile_blocks, blocks),
 // then the grid. Leaves the colour (or the integrator's result) in r, the list phase's counts in
 // r->comp_k / r->trav_k and those beyond k in r->comp / r->trav. (Inlined, like the list loop it
@@ -213,29 +224,47 @@ LANE_HELPER void cast_ray(Ray* r, int i_next, int i_last, int tile, __global con
         integrate_finish(r, SCENE_ARGS);
         return;
     }
-    // Within k: the tile's list, front to back.
+    // Within k: the tile's list, front to back. Blocks whose samples follow on without a gap are
+    // walked as one stretch of the subcube grid (the walk crosses their shared faces as it crosses
+    // subcube faces, so the samples and their subcubes are the same), which saves a walk's set-up per
+    // block; a stretch of one subcube block is marched without the grid.
     const int e0 = tile_offsets[tile], e1 = tile_offsets[tile + 1];
-    for (int e = e0; e < e1 && !done; ++e) {
-        __global const Block* b = blocks + tile_blocks[e];
-        const float2 tb = ray_box(r, (float)b->lo[0], (float)b->lo[1], (float)b->lo[2],
-                                  (float)b->hi[0], (float)b->hi[1], (float)b->hi[2]);
-        const float tb0 = tb.x, tb1 = tb.y;
-        int ia = ceil_clamped(tb0 * inv_delta - JIT(r), i_next, SAMPLE_LIMIT);
-        int ib = floor_clamped(tb1 * inv_delta - JIT(r), -1, i_last);
-        if (tb1 < tb0 || ia > ib) {
-            r->trav++;
-            continue;
+    int run_a = 0, run_b = -1, run_subcube = 0;
+    __global const Block* run_first = blocks;
+    // (e == e1 only walks the last stretch: one call site, so that the walk is inlined once.)
+    for (int e = e0; e <= e1 && !done; ++e) {
+        __global const Block* b = blocks;
+        int ia = 0, ib = -1;
+        if (e < e1) {
+            b = blocks + tile_blocks[e];
+            const float2 tb = ray_box(r, (float)b->lo[0], (float)b->lo[1], (float)b->lo[2],
+                                      (float)b->hi[0], (float)b->hi[1], (float)b->hi[2]);
+            const float tb0 = tb.x, tb1 = tb.y;
+            ia = ceil_clamped(tb0 * inv_delta - JIT(r), i_next, SAMPLE_LIMIT);
+            ib = floor_clamped(tb1 * inv_delta - JIT(r), -1, i_last);
+            if (tb1 < tb0 || ia > ib) {
+                r->trav++;
+                continue;
+            }
+            i_next = ib + 1;
+            if (run_b >= run_a && ia == run_b + 1) {
+                run_b = ib;
+                run_subcube = 0;
+                continue;
+            }
         }
+        if (run_b >= run_a)
+            done = walk_stretch(r, run_first, run_subcube, run_a, run_b, delta, inv_delta, ert, SCENE_ARGS);
+        if (done || e == e1)
+            break;
         if (integrate_gap(r, ia, i_last, delta, ert, SCENE_ARGS)) {
             done = 1;
             break;
         }
-        if (b->kind == BLOCK_SUBCUBE)
-            done = march_subcube(r, b->lo[0] >> LOG2_SUBCUBE, b->lo[1] >> LOG2_SUBCUBE, b->lo[2] >> LOG2_SUBCUBE,
-                                 ia, ib, delta, ert, SCENE_ARGS);
-        else  // a diffuse node, walked as a grid of subcubes
-            done = walk_grid(r, ia, ib, delta, inv_delta, ert, SCENE_ARGS);
-        i_next = ib + 1;
+        run_first = b;
+        run_subcube = b->kind == BLOCK_SUBCUBE;
+        run_a = ia;
+        run_b = ib;
     }
     if (!done && e1 - e0 < fp->k)
         done = integrate_list_end(r, i_last, delta, ert, SCENE_ARGS);
