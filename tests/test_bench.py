@@ -4,6 +4,8 @@ cached index from a fresh build; `--compare` puts two runs side by side or refus
 the gather bench."""
 import json
 
+import shutil
+
 import pytest
 
 from tilecast.bench import run
@@ -105,6 +107,34 @@ def test_ablations_apply_to_the_kernels_and_change_what_they_say(tmp_path, monke
     (broken / "simd.h").write_text((broken / "simd.h").read_text().replace("gatherd_d256", "gather_other"))
     with pytest.raises(ablate.AblationError, match="no-gathers.*simd.h"):
         ablate.make_ablations(broken, tmp_path / "abl2")
+
+
+@pytest.mark.skipif(shutil.which("callgrind_control") is None, reason="valgrind is not installed")
+def test_instruction_counts_tell_a_lighter_kernel_from_the_kernels(tmp_path, monkeypatch):
+    """bench.instructions: the walk-only ablation executes fewer instructions per step than the kernels
+    for the same frame (it takes a few more steps: it never terminates early); a folder whose kernel
+    does not build is an InstructionsError."""
+    from tilecast.bench import ablate, instructions
+    from tilecast.bench.datasets import data_dir
+    from tilecast.clrt import default_runtime, kernel_dir
+
+    folder = data_dir()
+    if folder is None:
+        pytest.skip("no ../shared/data")
+    if "Portable Computing Language" not in default_runtime().device.platform.name:
+        pytest.skip("callgrind counts PoCL's work-group function")
+    monkeypatch.setenv("TILECAST_CACHE_DIR", str(tmp_path / "cache"))
+    walk_only = ablate.make_ablations(kernel_dir(), tmp_path / "abl", ("walk-only",))["walk-only"]
+    cfg = {"dataset": "bonsai", "data": str(folder), "size": 12, "distance": "far", "view": [45.0, 12.0],
+           "k": 70, "lanes": 8}
+    full, light = instructions.count(kernel_dir(), cfg), instructions.count(walk_only, cfg)
+    assert 0 < full["steps"] <= light["steps"]
+    assert 0 < light["instructions_per_step"] < full["instructions_per_step"]
+    broken = tmp_path / "broken"
+    shutil.copytree(kernel_dir(), broken)
+    (broken / "walk.h").write_text((broken / "walk.h").read_text() + "\n#error not a kernel\n")
+    with pytest.raises(instructions.InstructionsError, match="worker"):
+        instructions.count(broken, cfg)
 
 
 def test_bench_records_device_cpu_and_variant_and_compares_runs(tmp_path, monkeypatch, capsys):
@@ -322,6 +352,7 @@ TOOL_BAD_OPTIONS = [
     ("gallery", ["--out", "OUT", "--size", "4"], "--size"), ("gallery", ["--out", "OUT", "--view", "a,b"], "--view"),
     ("ablate", ["--rounds", "0"], "--rounds"), ("ablate", ["--lanes", "3"], "--lanes"),
     ("ablate", ["--json", "/nonexistent-folder/a.json"], "--json"),
+    ("instructions", ["K", "--size", "0"], "--size"), ("instructions", ["K", "--view", "nan,1"], "--view"),
     ("kernel_ab", ["A", "B", "--json", "/nonexistent-folder/a.json"], "--json"),
 ]
 
