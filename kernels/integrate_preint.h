@@ -8,26 +8,21 @@
 #define INTEGRATE_LISTS 1    // the tile lists apply (within k), then the grid beyond k
 #define INTEGRATE_RUN_ON 1   // leaps exactly the subcubes whose leaf mask is 0: steps may run on
 
-// Density and gradient at sample i wherever it lies (the sample just outside a leapt stretch): its
-// cell in the volume's box, then the brick of the subcube holding that cell.
+// Density and gradient at sample i wherever it lies (the sample just outside a leapt stretch): the
+// subcube holding it, then its cell in that subcube's brick.
 inline void value_at(Ray* r, int i, float delta, __constant FrameParams* fp, VOLUME_PARAMS, float* d, float* g)
 {
-    LaneBoxes volume;
-    volume.lx = volume.ly = volume.lz = (laneF)0.0f;
-    volume.nx = (laneI)(fp->size[0] - 1);
-    volume.ny = (laneI)(fp->size[1] - 1);
-    volume.nz = (laneI)(fp->size[2] - 1);
-    LaneCells c = lane_cells(r, volume, i, delta);    // lane 0: sample i
-    const int cx = LANE0(c.x), cy = LANE0(c.y), cz = LANE0(c.z);
-    const int sub = ((cz >> LOG2_SUBCUBE) * fp->grid[1] + (cy >> LOG2_SUBCUBE)) * fp->grid[0] + (cx >> LOG2_SUBCUBE);
+    int sx, sy, sz;
+    sample_subcube(r, i, delta, fp, &sx, &sy, &sz);
+    const int sub = (sz * fp->grid[1] + sy) * fp->grid[0] + sx;
     const int brick = brick_of[sub];
     if (brick < 0) {
         *d = SUBCUBE_MIN(sub);
         *g = 0.0f;
         return;
     }
-    const size_t o = (size_t)brick * BRICK_VERTS + (((cz & (SUBCUBE - 1)) * BRICK_SIDE + (cy & (SUBCUBE - 1)))
-                                                 * BRICK_SIDE + (cx & (SUBCUBE - 1)));
+    const LaneCells c = lane_cells(r, lane_box(subcube_box(sx, sy, sz)), i, delta);   // lane 0: sample i
+    const size_t o = (size_t)brick * BRICK_VERTS + LANE0(c.o);
     const float fx = LANE0(c.fx), fy = LANE0(c.fy), fz = LANE0(c.fz);
     *d = density_in_cell(brick_density + o, fx, fy, fz);
     *g = gradient_in_cell(brick_gradient + o, fx, fy, fz, fp);

@@ -27,28 +27,41 @@
 #define BRICK_VERTS (BRICK_SIDE * BRICK_SIDE * BRICK_SIDE)
 #define HALF_SUBCUBE (SUBCUBE / 2)
 
-// The cells of subcube (sx, sy, sz) inside the volume (a subcube at a far face may be partial).
+// The lower corner of subcube (sx, sy, sz), voxel coordinates. A subcube cut by the volume's far
+// faces has fewer cells, but its brick is padded to the full side by edge replication (preprocess;
+// tests/test_index.py pins it), so a sample there reads the edge values exactly: no box needs its
+// cell counts.
 typedef struct {
-    float lx, ly, lz;        // lower corner, voxel coordinates
-    int nx, ny, nz;          // cells per axis
+    float lx, ly, lz;
 } SubcubeBox;
 
-inline SubcubeBox subcube_box(int sx, int sy, int sz, __constant FrameParams* fp)
+inline SubcubeBox subcube_box(int sx, int sy, int sz)
 {
     SubcubeBox b;
     b.lx = (float)(sx * SUBCUBE);
     b.ly = (float)(sy * SUBCUBE);
     b.lz = (float)(sz * SUBCUBE);
-    b.nx = (fp->size[0] - 1 - sx * SUBCUBE) < SUBCUBE ? fp->size[0] - 1 - sx * SUBCUBE : SUBCUBE;
-    b.ny = (fp->size[1] - 1 - sy * SUBCUBE) < SUBCUBE ? fp->size[1] - 1 - sy * SUBCUBE : SUBCUBE;
-    b.nz = (fp->size[2] - 1 - sz * SUBCUBE) < SUBCUBE ? fp->size[2] - 1 - sz * SUBCUBE : SUBCUBE;
     return b;
+}
+
+// The subcube (x, y, z) holding sample i: its position clamped into the volume, then into the grid.
+LANE_HELPER void sample_subcube(Ray* r, int i, float delta, __constant FrameParams* fp, int* x, int* y, int* z)
+{
+    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
+    float t = ((float)i + JIT(r)) * delta;
+    float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
+    px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
+    py = py < 0.0f ? 0.0f : (py > my ? my : py);
+    pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
+    const int cx = (int)px >> LOG2_SUBCUBE, cy = (int)py >> LOG2_SUBCUBE, cz = (int)pz >> LOG2_SUBCUBE;
+    *x = cx > fp->grid[0] - 1 ? fp->grid[0] - 1 : cx;
+    *y = cy > fp->grid[1] - 1 ? fp->grid[1] - 1 : cy;
+    *z = cz > fp->grid[2] - 1 ? fp->grid[2] - 1 : cz;
 }
 
 // The box of each lane (a step may run from one subcube into the next ones).
 typedef struct {
     laneF lx, ly, lz;
-    laneI nx, ny, nz;
 } LaneBoxes;
 
 LANE_HELPER LaneBoxes lane_box(SubcubeBox a)
@@ -57,9 +70,6 @@ LANE_HELPER LaneBoxes lane_box(SubcubeBox a)
     l.lx = (laneF)a.lx;
     l.ly = (laneF)a.ly;
     l.lz = (laneF)a.lz;
-    l.nx = (laneI)a.nx;
-    l.ny = (laneI)a.ny;
-    l.nz = (laneI)a.nz;
     return l;
 }
 
@@ -70,9 +80,6 @@ LANE_HELPER void lane_boxes_from(LaneBoxes* l, SubcubeBox b, int first)
     l->lx = in_b ? (laneF)b.lx : l->lx;
     l->ly = in_b ? (laneF)b.ly : l->ly;
     l->lz = in_b ? (laneF)b.lz : l->lz;
-    l->nx = in_b ? (laneI)b.nx : l->nx;
-    l->ny = in_b ? (laneI)b.ny : l->ny;
-    l->nz = in_b ? (laneI)b.nz : l->nz;
 }
 
 // Samples i .. i + LANES - 1: each lane's cell in its box (x, y, z), the cell's first vertex in a
@@ -82,23 +89,24 @@ typedef struct {
     laneF fx, fy, fz;
 } LaneCells;
 
-// The samples lie in their boxes up to rounding: clamping keeps every read inside the brick.
+// The samples lie in their boxes up to rounding: clamping to the subcube keeps every read inside
+// the brick.
 LANE_HELPER LaneCells lane_cells(Ray* r, LaneBoxes box, int i, float delta)
 {
-    const laneF fnx = TO_LANEF(box.nx), fny = TO_LANEF(box.ny), fnz = TO_LANEF(box.nz);
+    const float side = (float)SUBCUBE;
     LaneCells c;
     c.i = i + LANE_IDS;
     laneF t = (TO_LANEF(c.i) + JIT(r)) * delta;
     laneF qx = r->ox + t * r->dx - box.lx, qy = r->oy + t * r->dy - box.ly, qz = r->oz + t * r->dz - box.lz;
-    qx = qx < 0.0f ? 0.0f : (qx > fnx ? fnx : qx);
-    qy = qy < 0.0f ? 0.0f : (qy > fny ? fny : qy);
-    qz = qz < 0.0f ? 0.0f : (qz > fnz ? fnz : qz);
+    qx = qx < 0.0f ? 0.0f : (qx > side ? side : qx);
+    qy = qy < 0.0f ? 0.0f : (qy > side ? side : qy);
+    qz = qz < 0.0f ? 0.0f : (qz > side ? side : qz);
     c.x = TO_LANEI(qx);
     c.y = TO_LANEI(qy);
     c.z = TO_LANEI(qz);
-    c.x = c.x > box.nx - 1 ? box.nx - 1 : c.x;
-    c.y = c.y > box.ny - 1 ? box.ny - 1 : c.y;
-    c.z = c.z > box.nz - 1 ? box.nz - 1 : c.z;
+    c.x = c.x > SUBCUBE - 1 ? SUBCUBE - 1 : c.x;
+    c.y = c.y > SUBCUBE - 1 ? SUBCUBE - 1 : c.y;
+    c.z = c.z > SUBCUBE - 1 ? SUBCUBE - 1 : c.z;
     c.fx = qx - TO_LANEF(c.x);
     c.fy = qy - TO_LANEF(c.y);
     c.fz = qz - TO_LANEF(c.z);

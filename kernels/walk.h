@@ -39,16 +39,7 @@ LANE_HELPER int cursor_last_sample(Ray* r, GridCursor* g, int lo, int ib, float 
 LANE_HELPER int cursor_locate(Ray* r, GridCursor* g, int i, int ib, float delta, float inv_delta,
                               __constant FrameParams* fp)
 {
-    const float mx = (float)(fp->size[0] - 1), my = (float)(fp->size[1] - 1), mz = (float)(fp->size[2] - 1);
-    float t = ((float)i + JIT(r)) * delta;
-    float px = r->ox + t * r->dx, py = r->oy + t * r->dy, pz = r->oz + t * r->dz;
-    px = px < 0.0f ? 0.0f : (px > mx ? mx : px);
-    py = py < 0.0f ? 0.0f : (py > my ? my : py);
-    pz = pz < 0.0f ? 0.0f : (pz > mz ? mz : pz);
-    int x = (int)px >> LOG2_SUBCUBE, y = (int)py >> LOG2_SUBCUBE, z = (int)pz >> LOG2_SUBCUBE;
-    g->x = x > fp->grid[0] - 1 ? fp->grid[0] - 1 : x;
-    g->y = y > fp->grid[1] - 1 ? fp->grid[1] - 1 : y;
-    g->z = z > fp->grid[2] - 1 ? fp->grid[2] - 1 : z;
+    sample_subcube(r, i, delta, fp, &g->x, &g->y, &g->z);
     g->tx = FAR_FACE_T(g->x, r->ix, r->ox);
     g->ty = FAR_FACE_T(g->y, r->iy, r->oy);
     g->tz = FAR_FACE_T(g->z, r->iz, r->oz);
@@ -99,7 +90,7 @@ LANE_HELPER int march_subcube(Ray* r, int sx, int sy, int sz, int ia, int ib, fl
     } else {
         __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
         __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
-        const LaneBoxes boxes = lane_box(subcube_box(sx, sy, sz, fp));
+        const LaneBoxes boxes = lane_box(subcube_box(sx, sy, sz));
         const laneU lo = (laneU)(uint)mask, hi = (laneU)(uint)(mask >> 32);
         const int gather_safe = GATHER_SAFE(brick, fp);
         for (int i = ia; i <= ib && !opaque; i += LANES) {
@@ -151,7 +142,7 @@ inline int walk_grid(Ray* r, int ia, int ib, float delta, float inv_delta, float
         }
         __global const DENSITY_T* D0 = brick_density + (size_t)brick * BRICK_VERTS;
         __global const GRAD_T* G0 = brick_gradient + (size_t)brick * BRICK_VERTS;
-        LaneBoxes boxes = lane_box(subcube_box(sx, sy, sz, fp));
+        LaneBoxes boxes = lane_box(subcube_box(sx, sy, sz));
         laneU lo = (laneU)(uint)mask, hi = (laneU)(uint)(mask >> 32);
         int gather_safe = GATHER_SAFE(brick, fp);
         for (; ie - i >= LANES - 1 && !opaque; i += LANES)
@@ -175,7 +166,7 @@ inline int walk_grid(Ray* r, int ia, int ib, float delta, float inv_delta, float
             if (brick2 < 0 || brick2 - brick > STEP_BRICK_REACH || brick - brick2 > STEP_BRICK_REACH)
                 break;
             const laneI in_next = LANE_IDS >= n;
-            lane_boxes_from(&boxes, subcube_box(tx, ty, tz, fp), n);
+            lane_boxes_from(&boxes, subcube_box(tx, ty, tz), n);
             offset = in_next ? (laneI)((brick2 - brick) * BRICK_VERTS) : offset;
             lo = in_next ? (laneU)(uint)mask2 : lo;
             hi = in_next ? (laneU)(uint)(mask2 >> 32) : hi;
