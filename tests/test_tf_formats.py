@@ -386,11 +386,21 @@ def test_bad_table_files(tmp_path):
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     np.save(tmp_path / "big.npy", np.full((2, 2, 4), 3.0))
     (tmp_path / "junk.npy").write_bytes(b"not a numpy file")
-    for name, needle in [("shape.npy", "shape"), ("obj.npy", "obj.npy"), ("big.npy", "[0, 1]"), ("junk.npy", "junk.npy")]:
+    np.save(tmp_path / "bool.npy", np.ones((2, 2, 4), bool))
+    for name, needle in [("shape.npy", "shape"), ("obj.npy", "obj.npy"), ("big.npy", "[0, 1]"), ("junk.npy", "junk.npy"),
+                         ("bool.npy", "booleans")]:
         path = write(tmp_path, dict(base, table_file=name), f"tf_{name}.json")
         with pytest.raises(TransferFunctionError) as e:
             TransferFunction.from_json(path)
         assert str(path) in str(e.value) and needle in str(e.value) and "table_file" in str(e.value), str(e.value)
+
+
+def test_boolean_table_entries_are_refused(tmp_path):
+    """JSON true/false in a raw table would read as 1/0: refused, naming the entry."""
+    table = [[[0.0, 0.0, 0.0, 0.0]], [[0.5, True, 0.5, 1.0]]]
+    path = write(tmp_path, {"density_range": DR, "gradient_range": GR, "table": table}, "tf_bool.json")
+    with pytest.raises(TransferFunctionError, match=r"tf_bool.json: table: .*entry \(1, 0, 1\) is True"):
+        TransferFunction.from_json(path)
 
 
 def test_unreadable_files(tmp_path):

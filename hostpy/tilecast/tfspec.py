@@ -372,7 +372,20 @@ def one_d_table(spec, density_range, gradient_range, w):
 
 # ------------------------------------------------------------------------------------------- all
 
+_IS_BOOL = np.frompyfunc(lambda v: isinstance(v, (bool, np.bool_)), 1, 1)
+
+
 def _table_array(w, field, arr):
+    if not isinstance(arr, np.ndarray):      # JSON: true/false would read as 1/0
+        try:
+            entries = np.asarray(arr, dtype=object)
+        except ValueError:                   # ragged: the conversion below names it
+            entries = np.zeros(0, object)
+        if entries.size and bool(_IS_BOOL(entries).any()):
+            bad = tuple(int(i) for i in np.argwhere(_IS_BOOL(entries).astype(bool))[0])
+            raise w.error(field, f"table entries must be numbers; entry {bad} is {entries[bad]!r}")
+    elif arr.dtype.kind == "b":
+        raise w.error(field, "table must hold numbers, not booleans")
     try:
         a = np.asarray(arr, dtype=np.float64)
     except (TypeError, ValueError):
