@@ -23,7 +23,7 @@ import tilecast as tc
 from tilecast.atomic import atomic_write
 from tilecast.variants import cpu_info
 
-from .run import MAX_SIZE, integer, view_angles
+from .run import MAX_SIZE, distance, integer, view_angles
 
 
 def regions(ext):
@@ -42,7 +42,7 @@ def main(argv=None):
     p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
     p.add_argument("--rounds", type=integer(1), default=5)
     p.add_argument("--view", type=view_angles, default=(45.0, 102.0))
-    p.add_argument("--distance", default="far")
+    p.add_argument("--distance", type=distance, default="far")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     vol = tc.load(args.volume)

@@ -12,7 +12,7 @@ from pathlib import Path
 from tilecast.atomic import atomic_write
 
 from .protocol import VIEWS
-from .run import MAX_SIZE, integer
+from .run import MAX_SIZE, distance, integer
 
 MODES = {
     "plain": {},
@@ -31,7 +31,7 @@ def main(argv=None):
     p.add_argument("--dataset", default="bonsai")
     p.add_argument("--data", default=None)
     p.add_argument("--size", type=integer(1, MAX_SIZE), default=512)
-    p.add_argument("--distance", default="far")
+    p.add_argument("--distance", type=distance, default="far")
     p.add_argument("--views", type=integer(1, len(VIEWS)), default=2, help="how many of the six paper views")
     p.add_argument("--repeats", type=integer(1), default=3)
     p.add_argument("--out", default="bench/results")
@@ -63,7 +63,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "modes.json", lambda f: f.write(json.dumps(result, indent=1).encode()))
-    print(f"| mode | Phase II s (mean over views of medians) | ratio to plain |\n|---|---|---|")
+    print("| mode | Phase II s (mean over views of medians) | ratio to plain |\n|---|---|---|")
     for name in MODES:
         print(f"| {name} | {statistics.mean(times[name]):.3f} | {result['ratio_to_plain'][name]:.2f} |")
     return 0

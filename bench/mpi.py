@@ -192,7 +192,7 @@ def _median(values):
 
 def report(result):
     """Markdown: per dataset, size and view, medians over the timed rounds of each rank count."""
-    lines = [f"# Distributed rendering: 1 rank against N ranks", "",
+    lines = ["# Distributed rendering: 1 rank against N ranks", "",
              f"`{result['command']}` on {result['cpu']} ({result['cores']} cores), k = {result['k']}, "
              f"lanes {result['lanes']}, {result['rounds']} interleaved rounds (medians; round 0, which builds the "
              f"bricks' indexes, left out). Times in ms per frame; render = the slowest rank's brick (Phase I + II), "

@@ -114,17 +114,26 @@ def view_angles(text):
     return value
 
 
+def distance(text):
+    """An argparse type: 'far', 'close' or a positive finite distance (Camera.paper_view's)."""
+    try:
+        ok = text in ("far", "close") or 0 < float(text) < float("inf")
+    except ValueError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"wants far, close or a positive number, got {text!r}")
+    return text
+
+
 def distance_list(text):
-    """An argparse type: a comma list of 'far', 'close' or positive finite distances (Camera.paper_view's)."""
+    """An argparse type: a comma list of distance()s."""
     parts = text.split(",")
     for t in parts:
         try:
-            ok = t in ("far", "close") or 0 < float(t) < float("inf")
-        except ValueError:
-            ok = False
-        if not ok:
+            distance(t)
+        except argparse.ArgumentTypeError:
             raise argparse.ArgumentTypeError(
-                f"wants a comma list of far, close or positive numbers, got {t!r} in {text!r}")
+                f"wants a comma list of far, close or positive numbers, got {t!r} in {text!r}") from None
     return parts
 
 

@@ -56,7 +56,7 @@ import numpy as np
 from tilecast.atomic import atomic_write
 from tilecast.options import MAX_K
 
-from .run import MAX_SIZE, MAX_THREADS, integer, integers, view_angles
+from .run import MAX_SIZE, MAX_THREADS, distance, integer, integers, view_angles
 
 DIFF_GAIN = 4.0          # |difference| panel of save_side_by_side is shown x4 (clipped)
 VTK_MAX_TABLE = 4096     # tilecast density bins at most (VTK uses up to 32768 for wide ranges)
@@ -551,7 +551,7 @@ def parse_args(argv):
     p.add_argument("--data", default=None, help="folder of NAME.json + NAME.raw.gz volumes")
     p.add_argument("--size", type=integers(1, MAX_SIZE), default=[512], help="comma list of square image sizes")
     p.add_argument("--views", type=_parse_views, default="paper", help="'paper' (the six views) or 'z,a;z,a;...'")
-    p.add_argument("--distance", default="far")
+    p.add_argument("--distance", type=distance, default="far")
     p.add_argument("--repeats", type=integer(1), default=3)
     p.add_argument("--threads", type=integer(1, MAX_THREADS), default=None,
                    help="threads for both: VTK's mapper and PoCL (POCL_MAX_PTHREAD_COUNT, unless already set)")

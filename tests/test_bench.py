@@ -352,6 +352,8 @@ TOOL_BAD_OPTIONS = [
     ("gallery", ["--out", "OUT", "--size", "4"], "--size"), ("gallery", ["--out", "OUT", "--view", "a,b"], "--view"),
     ("ablate", ["--rounds", "0"], "--rounds"), ("ablate", ["--lanes", "3"], "--lanes"),
     ("ablate", ["--json", "/nonexistent-folder/a.json"], "--json"),
+    ("clip", ["VOL", "--distance", "near"], "--distance"), ("modes", ["--distance", "-1"], "--distance"),
+    ("vtk_peer", ["--distance", "inf"], "--distance"),
     ("instructions", ["K", "--size", "0"], "--size"), ("instructions", ["K", "--view", "nan,1"], "--view"),
     ("kernel_ab", ["A", "B", "--json", "/nonexistent-folder/a.json"], "--json"),
 ]
