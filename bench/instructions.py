@@ -25,7 +25,7 @@ from pathlib import Path
 from tilecast.options import LANE_CHOICES, MAX_K
 
 from .kernel_ab import COUNTER_KEYS, check_json_path, write_json
-from .run import view_angles, integer
+from .run import MAX_SIZE, integer, view_angles
 
 # PoCL's name for the function that runs one work-group of the kernel `render`.
 WORKGROUP_FUNCTION = "_pocl_kernel_render_workgroup"
@@ -89,7 +89,7 @@ def main(argv=None):
     p.add_argument("kernels", nargs="+", help="kernels folders; the first is the baseline")
     p.add_argument("--dataset", default="bonsai", help="a dataset of --data (default bonsai)")
     p.add_argument("--data", help="folder of NAME.json volumes (default as tilecast bench)")
-    p.add_argument("--size", type=integer(1, 4096), default=256)
+    p.add_argument("--size", type=integer(1, MAX_SIZE), default=256)
     p.add_argument("--distance", choices=("far", "close"), default="far")
     p.add_argument("--view", type=view_angles, default=(45.0, 12.0), help="zenith,azimuth (default 45,12)")
     p.add_argument("--k", type=integer(0, MAX_K), default=70)

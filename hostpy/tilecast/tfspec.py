@@ -381,8 +381,9 @@ def _table_array(w, field, arr):
             entries = np.asarray(arr, dtype=object)
         except ValueError:                   # ragged: the conversion below names it
             entries = np.zeros(0, object)
-        if entries.size and bool(_IS_BOOL(entries).any()):
-            bad = tuple(int(i) for i in np.argwhere(_IS_BOOL(entries).astype(bool))[0])
+        booleans = _IS_BOOL(entries).astype(bool) if entries.size else np.zeros(0, bool)
+        if booleans.any():
+            bad = tuple(int(i) for i in np.argwhere(booleans)[0])
             raise w.error(field, f"table entries must be numbers; entry {bad} is {entries[bad]!r}")
     elif arr.dtype.kind == "b":
         raise w.error(field, "table must hold numbers, not booleans")
